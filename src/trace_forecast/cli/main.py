@@ -1,0 +1,38 @@
+"""The command line: a thin layer over the library functions (each command module registers its own)."""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="trace-forecast",
+    help="Forecast what a target robot may do next: TRACE and its baselines.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+
+
+def _register() -> None:
+    # Each stage owns its commands; importing a module adds them to `app`.
+    from . import world_cmds  # noqa: F401
+    from . import check_cmds  # noqa: F401
+    from . import gt_cmds  # noqa: F401
+    from . import propose_cmds  # noqa: F401
+    from . import critic_cmds  # noqa: F401
+    from . import run_cmds  # noqa: F401
+
+
+_register()
+
+
+def main() -> None:
+    from ..errors import TraceError
+
+    try:
+        app()
+    except TraceError as e:
+        from rich.console import Console
+
+        Console(stderr=True).print(f"[bold red]error:[/] {e}")
+        raise SystemExit(2) from None
