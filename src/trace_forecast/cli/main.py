@@ -36,3 +36,11 @@ def main() -> None:
 
         Console(stderr=True).print(f"[bold red]error:[/] {e}")
         raise SystemExit(2) from None
+
+
+@app.command()
+def version() -> None:
+    """Print the installed version."""
+    from .. import __version__
+
+    typer.echo(__version__)
