@@ -1,5 +1,99 @@
-"""CLI commands of the critic stage."""
+"""CLI commands of the critic stage: ``critic train`` and ``critic eval`` (thin over library calls)."""
 
 from __future__ import annotations
 
-from .main import app  # noqa: F401
+import json
+from pathlib import Path
+
+import typer
+
+from .main import app
+
+critic_app = typer.Typer(
+    help="The counterfactual critic N_φ: train it, evaluate it.", no_args_is_help=True
+)
+app.add_typer(critic_app, name="critic")
+
+
+@critic_app.command("train")
+def train(
+    steps: int = typer.Option(1500, help="optimiser steps"),
+    seed: int = typer.Option(0, help="seed of the data and the initialisation"),
+    out: Path = typer.Option(Path("critic-run"), "--out", help="checkpoint directory"),
+    resume: bool = typer.Option(False, help="continue from DIR/train_state.pt"),
+    threads: int = typer.Option(0, help="torch CPU threads (0: torch's default)"),
+    variants: int = typer.Option(6, help="randomised variants per task family"),
+    json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
+) -> None:
+    """Train the critic on randomised variants of the five tasks; writes critic.pt + critic.json."""
+    from ..critic.train import train_critic
+
+    res = train_critic(
+        steps=steps,
+        seed=seed,
+        out_dir=out,
+        resume=resume,
+        threads=threads or None,
+        n_variants=variants,
+        progress=not json_out,
+    )
+    last = res["history"][-1] if res["history"] else [steps, float("nan")] * 2
+    summary = {
+        "out_dir": res["out_dir"],
+        "steps": steps,
+        "seconds": round(res["seconds"], 1),
+        "device": res["device"],
+        "final_loss": last[1],
+    }
+    typer.echo(
+        json.dumps(summary) if json_out else f"wrote {out}/critic.pt and critic.json: {summary}"
+    )
+
+
+@critic_app.command("eval")
+def evaluate(
+    episodes: int = typer.Option(3, help="held-out episodes per task"),
+    tasks: str = typer.Option("T1,T2,T3,T4,T5", help="comma-separated task ids"),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="checkpoint dir (default: shipped)"),
+    seed: int = typer.Option(0, help="seed of the baseline's perturbations"),
+    json_out: bool = typer.Option(False, "--json", help="print JSON per task"),
+) -> None:
+    """Accept rate and novel coverage per sample of the critic vs a random-perturbation baseline."""
+    from ..critic.evaluate import evaluate_critic
+    from ..critic.inference import load_critic
+
+    res = evaluate_critic(
+        load_critic(checkpoint),
+        tasks=tuple(t.strip() for t in tasks.split(",") if t.strip()),
+        episodes=episodes,
+        seed=seed,
+    )
+    if json_out:
+        typer.echo(json.dumps(res, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    tab = Table(title="critic vs random perturbation (same parents, same number of samples)")
+    for col in (
+        "task",
+        "accept",
+        "novel/sample",
+        "base accept",
+        "base novel/sample",
+        "ratio",
+        "dist m",
+    ):
+        tab.add_column(col)
+    for task, r in res.items():
+        ratio = r["novel_ratio_vs_baseline"]
+        tab.add_row(
+            task,
+            f"{r['accept_rate']:.2f}",
+            f"{r['novel_coverage_per_sample']:.3f}",
+            f"{r['baseline_accept_rate']:.2f}",
+            f"{r['baseline_novel_coverage_per_sample']:.3f}",
+            "inf" if ratio is None else f"{ratio:.1f}x",
+            f"{r['mean_distance_m']:.1f}",
+        )
+    Console().print(tab)

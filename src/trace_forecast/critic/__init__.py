@@ -1,1 +1,34 @@
+"""The counterfactual critic N_φ (paper §IV-B): parents in, K counterfactuals each out.
 
+Torch is needed only when a critic is built (extra ``critic``); importing this package is light::
+
+    from trace_forecast.critic import load_critic
+    critic = load_critic()                       # the shipped, checked checkpoint
+    cf = critic.counterfactuals(sc, parents, t0_s, observations)   # (B, K, T, 4)
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
+
+from .config import CriticConfig
+
+_LAZY = {
+    "load_critic": "trace_forecast.critic.inference:load_critic",
+    "CounterfactualCritic": "trace_forecast.critic.inference:CounterfactualCritic",
+    "train_critic": "trace_forecast.critic.train:train_critic",
+    "evaluate_critic": "trace_forecast.critic.evaluate:evaluate_critic",
+}
+
+__all__ = ["CriticConfig", *sorted(_LAZY)]
+
+
+def __getattr__(name: str) -> Any:
+    target = _LAZY.get(name)
+    if target is None:
+        raise AttributeError(f"module 'trace_forecast.critic' has no attribute {name!r}")
+    mod, attr = target.split(":")
+    value = getattr(import_module(mod), attr)
+    globals()[name] = value
+    return value

@@ -1,0 +1,141 @@
+"""World-model speed and exactness, measured side by side in one run on one thread.
+
+    NUMBA_NUM_THREADS=1 python benchmarks/bench_world.py [--n 10000] [--repeats 5]
+
+Workloads: B trajectories x 30 waypoints (``rollout`` of random controls) on a 200 m map with 50
+rotated rectangles plus a two-lane road, the observer and the rules sep.observer and
+road.wrong_way; then every built-in task (trajectories from near the target's initial state).
+For each: trajectories/s of the naive shapely loop (per trajectory, per waypoint, per layer), the
+shapely 2 vectorised STRtree check (geometry only: all footprints at once), and ours (the full
+check: kinematics, map, rules; both ``feasible_mask`` and ``check``), the ratios, and the false
+accepts / false rejects of our map verdict against shapely. Also the all-feasible workload (the
+feasible trajectories tiled to B), where the fast path cannot stop early.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from trace_forecast.scenario.registry import builtin_ids, make_scenario  # noqa: E402
+from trace_forecast.sim.kinematics import rollout  # noqa: E402
+from trace_forecast.world.model import WorldModel  # noqa: E402
+from trace_forecast.world.reference import GeometrySTRtree, geometry_loop  # noqa: E402
+from trace_forecast.world.synthetic import base_spec, make, random_rects  # noqa: E402
+
+MAP_CODES = {"map.offroad", "map.collision", "map.restricted"}
+
+
+def bench_map_scenario():
+    s = base_spec("road")
+    s["map"] = {
+        "bounds": [0.0, 0.0, 200.0, 200.0],
+        "obstacles": random_rects(50, 200.0, seed=0),
+        "lanes": [
+            {"id": "east", "centerline": [[0, 96], [200, 96]], "width_m": 4.0, "direction": "forward"},
+            {"id": "west", "centerline": [[0, 104], [200, 104]], "width_m": 4.0, "direction": "backward"},
+        ],
+    }
+    s["observer"]["plan"] = {"waypoints": [[0.0, 20.0], [200.0, 180.0]], "speed_mps": 10.0}
+    s["rules"] = [
+        {"id": "sep.observer", "params": {"min_sep_m": 5.0}},
+        {"id": "road.wrong_way", "params": {"max_contraflow_s": 1.0}},
+    ]
+    return make(s)
+
+
+def workload(sc, n, rng, around=None):
+    lim = sc.limits
+    T = 30
+    if around is None:
+        lo, hi = np.array(sc.bounds[:2]), np.array(sc.bounds[2:])
+        xy = rng.uniform(lo, hi, (n, 2))
+        h = rng.uniform(-np.pi, np.pi, n)
+        v = rng.uniform(0.0, lim.max_speed_mps, n)
+    else:
+        xy = around[:2] + rng.normal(0, 1.0, (n, 2))
+        h = around[2] + rng.normal(0, 0.1, n)
+        v = np.clip(around[3] + rng.normal(0, 0.1 * lim.max_speed_mps, n), 0, lim.max_speed_mps)
+    ctrl = np.stack(
+        [
+            rng.uniform(-lim.max_decel_mps2, lim.max_accel_mps2, (n, T - 1)),
+            rng.uniform(-1, 1, (n, T - 1)) * lim.max_curvature_1pm * rng.uniform(0, 1, (n, 1)),
+        ],
+        -1,
+    )
+    return rollout(np.c_[xy, h, v], ctrl, sc.dt_s, lim)
+
+
+def best_rate(fn, n, repeats):
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return n / best
+
+
+def run(name, sc, traj, repeats, loop_n=200):
+    t = time.perf_counter()
+    wm = WorldModel(sc)
+    compile_s = time.perf_counter() - t
+    wm.feasible_mask(traj[:4])  # jit / cache load outside the timing
+    ref = GeometrySTRtree(sc)
+    n = len(traj)
+    r_loop = best_rate(lambda: geometry_loop(sc, traj[:loop_n]), loop_n, 1)
+    r_tree = best_rate(lambda: ref.ok(traj), n, max(1, repeats // 2))
+    r_mask = best_rate(lambda: wm.feasible_mask(traj), n, repeats)
+    r_check = best_rate(lambda: wm.check(traj), n, repeats)
+    v = wm.check(traj)
+    ok_ref = ref.ok(traj)
+    geo_ok = np.array([not (set(r) & MAP_CODES) for r in v.reasons])
+    fa = int((geo_ok & ~ok_ref).sum())
+    fr = float((~geo_ok & ok_ref).mean())
+    feas = v.feasible
+    # The all-feasible workload: no early exit possible.
+    good = traj[feas]
+    r_mask_ok = r_tree_ok = float("nan")
+    if len(good):
+        tiled = np.ascontiguousarray(np.resize(good, (n, *good.shape[1:])))
+        r_mask_ok = best_rate(lambda: wm.feasible_mask(tiled), n, repeats)
+        r_tree_ok = best_rate(lambda: ref.ok(tiled), n, max(1, repeats // 2))
+    print(
+        f"{name:28s} B={n} T={traj.shape[1]} feasible={feas.mean():.3f} compile={compile_s:.3f}s\n"
+        f"  trajectories/s: shapely loop {r_loop:,.0f} | shapely STRtree {r_tree:,.0f} | "
+        f"ours feasible_mask {r_mask:,.0f} | ours check {r_check:,.0f}\n"
+        f"  ratio ours/STRtree: mask {r_mask / r_tree:.1f}x, check {r_check / r_tree:.1f}x; "
+        f"ours/loop: mask {r_mask / r_loop:.0f}x\n"
+        f"  all-feasible workload: ours feasible_mask {r_mask_ok:,.0f} | STRtree {r_tree_ok:,.0f} "
+        f"| ratio {r_mask_ok / r_tree_ok:.1f}x\n"
+        f"  map verdict vs shapely: false accepts {fa}, false-reject rate {fr:.2e}"
+    )
+    return fa
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+    print(f"NUMBA_NUM_THREADS={os.environ['NUMBA_NUM_THREADS']}")
+    sc = bench_map_scenario()
+    fa = run("200 m map, 50 rectangles", sc, workload(sc, args.n, rng), args.repeats)
+    for sid in builtin_ids():
+        sc = make_scenario(sid)
+        i = sc.spec.target.initial
+        around = np.array([i.x, i.y, np.radians(i.heading_deg), i.speed_mps])
+        fa += run(sid, sc, workload(sc, args.n, rng, around), args.repeats)
+    print(f"total false accepts: {fa}")
+
+
+if __name__ == "__main__":
+    main()

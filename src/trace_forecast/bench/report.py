@@ -1,0 +1,220 @@
+"""The bench's outputs: results.csv, the paper-style tables (markdown) and the figures (PNG).
+
+* ``results.csv``: one row per task, method, run, update (:data:`~.episode.COLUMNS`).
+* ``table1_coverage.md``: coverage mean ± std over runs and updates per task × method, with
+  oracle@N and coverage / oracle beside it (paper Table I).
+* ``table2_invalid.md``: TRACE's invalid % per update M1..M5 × task (paper Table II), and the same
+  for every generator method below it.
+* ``fig3_generator_valid.png``: generator-only valid count per update, per method (paper Fig. 3).
+* ``fig4_qualitative.png``: each method's hypotheses on T2 and T5 (paper Fig. 4), run 0, M1.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .episode import COLUMNS
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(COLUMNS), extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+
+
+def _ms(vals: list[float]) -> tuple[float, float]:
+    a = np.asarray([v for v in vals if v is not None and not math.isnan(v)], float)
+    if a.size == 0:
+        return math.nan, math.nan
+    return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
+
+
+def _group(rows: list[dict[str, Any]], *keys: str) -> dict[tuple, list[dict[str, Any]]]:
+    g: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        g[tuple(r[k] for k in keys)].append(r)
+    return g
+
+
+def _order(values: set, preferred: tuple[str, ...]) -> list:
+    return [v for v in preferred if v in values] + sorted(v for v in values if v not in preferred)
+
+
+def table1(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> str:
+    """Coverage mean ± std per task × method (over runs × updates); oracle@N and ratio beside it."""
+    tasks = sorted({r["task"] for r in rows})
+    ms = _order({r["method"] for r in rows}, methods)
+    g = _group(rows, "task", "method")
+    head = "| task | " + " | ".join(ms) + " | oracle@N |"
+    lines = [head, "|" + "---|" * (len(ms) + 2)]
+    for t in tasks:
+        cells = []
+        for m in ms:
+            mean, std = _ms([r["coverage"] for r in g.get((t, m), [])])
+            ratio, _ = _ms([r["coverage_over_oracle"] for r in g.get((t, m), [])])
+            cells.append(f"{100 * mean:.1f} ± {100 * std:.1f} ({100 * ratio:.0f}%)")
+        orc, _ = _ms([r["oracle_coverage"] for r in rows if r["task"] == t])
+        lines.append(f"| {t} | " + " | ".join(cells) + f" | {100 * orc:.1f} |")
+    lines.append("")
+    lines.append(
+        "Coverage of Γ* in % (mean ± std over runs and updates M1..M5); in brackets the "
+        "mean of coverage / oracle@N per update."
+    )
+    return "\n".join(lines)
+
+
+def table2(rows: list[dict[str, Any]], method: str) -> str:
+    """Invalid % per update × task for one method (mean ± std over runs)."""
+    rows = [r for r in rows if r["method"] == method]
+    tasks = sorted({r["task"] for r in rows})
+    ups = sorted({r["update"] for r in rows})
+    g = _group(rows, "task", "update")
+    lines = [
+        f"**{method}**",
+        "",
+        "| update | " + " | ".join(tasks) + " |",
+        "|" + "---|" * (len(tasks) + 1),
+    ]
+    for u in ups:
+        cells = []
+        for t in tasks:
+            mean, std = _ms([r["invalid_fraction"] for r in g.get((t, u), [])])
+            cells.append(f"{100 * mean:.1f} ± {100 * std:.1f}")
+        lines.append(f"| M{u} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def fig3(rows: list[dict[str, Any]], methods: tuple[str, ...], path: Path) -> None:
+    """Generator-only valid count per update (mean over runs), one panel per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    gen = [r for r in rows if r["proposer"] != "none"]
+    tasks = sorted({r["task"] for r in gen})
+    if not tasks:
+        return
+    ms = _order({r["method"] for r in gen}, methods)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3), squeeze=False)
+    g = _group(gen, "task", "method", "update")
+    for ax, t in zip(axes[0], tasks, strict=True):
+        for m in ms:
+            ups = sorted({u for (tt, mm, u) in g if tt == t and mm == m})
+            if not ups:
+                continue
+            mean = [_ms([r["generator_valid"] for r in g[(t, m, u)]])[0] for u in ups]
+            ax.plot(ups, mean, marker="o", label=m)
+        ax.set_title(t)
+        ax.set_xlabel("update")
+        ax.set_xticks(sorted({r["update"] for r in gen}))
+    axes[0][0].set_ylabel("generator-only valid count")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5")) -> bool:
+    """Each method's hypotheses on T2 and T5 (run 0, M1) rendered by viz; False if impossible."""
+    from .episode import ground_truths, run_method_episode
+    from .toolkit import resolve_toolkit
+
+    tk = resolve_toolkit(cfg.toolkit)
+    if tk.render_scene is None:
+        return False
+    tasks = tuple(t for t in tasks if t in cfg.tasks) or tuple(cfg.tasks[:1])
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        len(tasks),
+        len(cfg.methods),
+        squeeze=False,
+        figsize=(2.6 * len(cfg.methods), 2.6 * len(tasks)),
+    )
+    for i, t in enumerate(tasks):
+        sc = tk.make_scenario(t)
+        ep = tk.make_episode(sc, 0)
+        gts = ground_truths(sc, ep, tk, n_updates=1)
+        for j, m in enumerate(cfg.methods):
+            run = run_method_episode(
+                t,
+                m,
+                0,
+                vlm=cfg.vlm,
+                base_url=cfg.base_url,
+                toolkit=tk,
+                gts=gts,
+                keep=True,
+                n_updates=1,
+            )
+            rec = run.records[0]
+            png = tk.render_scene(
+                sc,
+                episode=ep,
+                update_index=0,
+                hypotheses=rec.result.hypotheses[rec.result.feasible],
+                ground_truth=gts[0].trajectories,
+                show_truth=True,
+                out=None,
+            )
+            ax = axes[i][j]
+            ax.imshow(plt.imread(io.BytesIO(png), format="png"))
+            ax.set_axis_off()
+            ax.set_title(f"{t} {m}: cov {100 * rec.row['coverage']:.0f}%", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return True
+
+
+def write_report(cfg: Any, store: Any) -> dict[str, Path]:
+    """Write every output of a bench from its store; returns name → path."""
+    out = Path(cfg.out)
+    rows = [
+        r
+        for r in store.rows()
+        if r["task"] in cfg.tasks and r["method"] in {*cfg.methods, "trace-nocritic"}
+    ]
+    paths = {
+        "csv": out / "results.csv",
+        "table1": out / "table1_coverage.md",
+        "table2": out / "table2_invalid.md",
+    }
+    write_csv(rows, paths["csv"])
+    proposer = cfg.vlm
+    paths["table1"].write_text(f"Proposer: `{proposer}`\n\n" + table1(rows, cfg.methods) + "\n")
+    gen_methods = [
+        m
+        for m in _order({r["method"] for r in rows}, cfg.methods)
+        if any(r["method"] == m and r["proposer"] != "none" for r in rows)
+    ]
+    lead = [m for m in gen_methods if m.startswith("trace")] + [
+        m for m in gen_methods if not m.startswith("trace")
+    ]
+    paths["table2"].write_text(
+        f"Proposer: `{proposer}`. Invalid % = share of everything the generator (and, for "
+        "TRACE, the critic) produced in an update that the world model rejected.\n\n"
+        + "\n\n".join(table2(rows, m) for m in lead)
+        + "\n"
+    )
+    if cfg.figures:
+        paths["fig3"] = out / "fig3_generator_valid.png"
+        fig3(rows, cfg.methods, paths["fig3"])
+        p4 = out / "fig4_qualitative.png"
+        if fig4(cfg, p4):
+            paths["fig4"] = p4
+    return paths

@@ -1,0 +1,271 @@
+"""The bench: tasks × methods × seeded runs, resumable, on a local process pool or on Ray.
+
+Unit of work: one job per (task, run) computes Γ* of its five updates once, in memory, and runs every
+pending method on that episode, storing each finished (task, method, run) in ``DIR/results.sqlite``
+at once (one transaction each). A killed bench loses only the methods in progress; restarted, it
+skips everything stored, so every (task, method, run) is stored exactly once.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..reasoning.registry import GENERATOR_METHODS, METHODS
+from .store import ResultStore
+from .toolkit import DEFAULT_TOOLKIT, resolve_toolkit
+
+DEFAULT_TASKS: tuple[str, ...] = ("T1", "T2", "T3", "T4", "T5")
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Everything that defines a bench; printed into ``DIR/config.json`` and the store's meta.
+
+    Attributes:
+        tasks: scenario ids.
+        methods: strategy names.
+        runs: seeded runs per task (seeds ``0 .. runs-1``).
+        vlm: proposer spec of the generator methods.
+        out: output folder.
+        executor: ``local`` (process pool) or ``ray``.
+        workers: worker processes (default: the machine's cores).
+        address: a Ray cluster to join (``ray`` only; default: start a local instance).
+        base_url: OpenAI-compatible endpoint for the proposer.
+        toolkit: ``"module:attribute"`` naming the stages (tests swap in fakes).
+        figures: write the PNG figures (needs matplotlib).
+    """
+
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    methods: tuple[str, ...] = METHODS
+    runs: int = 10
+    vlm: str = "offline"
+    out: str = "runs/bench"
+    executor: str = "local"
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    address: str | None = None
+    base_url: str | None = None
+    toolkit: str = DEFAULT_TOOLKIT
+    figures: bool = True
+
+    def __post_init__(self) -> None:
+        if self.executor not in ("local", "ray"):
+            raise ValueError(f"executor must be 'local' or 'ray', got {self.executor!r}")
+        if self.runs < 1 or self.workers < 1:
+            raise ValueError("runs and workers must be at least 1")
+
+    def proposer_key(self, method: str) -> str:
+        """The proposer a method's results are stored under (``none`` for model-based ones)."""
+        return self.vlm if method in GENERATOR_METHODS else "none"
+
+
+# --- the job (module-level so a process pool or Ray can ship it by reference) --------------------
+def group_job(
+    task: str, run: int, methods: list[str], cfg: dict[str, Any], store_path: str | None
+) -> list[tuple[str, list[dict]]]:
+    """One (task, run): Γ* of its updates once, then every listed method on that episode.
+
+    Γ* (often 10⁵ trajectories per update) stays in this process: shipping it to other jobs would
+    cost more than computing it. Where the worker sees the driver's disk (local executors) it
+    stores each finished method itself, so a kill loses only the method in progress; the driver
+    stores the returned rows again (a no-op for the ones already there) for remote workers.
+    """
+    from .episode import ground_truths, run_method_episode
+
+    tk = resolve_toolkit(cfg["toolkit"])
+    sc = tk.make_scenario(task)
+    gts = ground_truths(sc, tk.make_episode(sc, run), tk)
+    store = ResultStore(store_path) if store_path else None
+    out = []
+    for m in methods:
+        rows = run_method_episode(
+            task, m, run, vlm=cfg["vlm"], base_url=cfg["base_url"], toolkit=tk, gts=gts
+        ).rows
+        if store is not None:
+            store.add(task, m, cfg["proposer_keys"][m], run, rows)
+        out.append((m, rows))
+    return out
+
+
+class _Inline:
+    """workers=1: run the jobs one after the other in this process (deterministic, debuggable)."""
+
+    def results(self, fn: Any, jobs: dict[Any, tuple]) -> Iterator[tuple[Any, Any]]:
+        for key, args in jobs.items():
+            yield key, fn(*args)
+
+    def shutdown(self, cancel: bool = False) -> None:
+        pass
+
+
+def _as_completed(submit: Any, fn: Any, jobs: dict[Any, tuple]) -> Iterator[tuple[Any, Any]]:
+    futs = {submit(fn, *args): key for key, args in jobs.items()}
+    while futs:
+        done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+        for f in done:
+            yield futs.pop(f), f.result()
+
+
+class _Pool(ProcessPoolExecutor):
+    def results(self, fn: Any, jobs: dict[Any, tuple]) -> Iterator[tuple[Any, Any]]:
+        return _as_completed(self.submit, fn, jobs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False, cancel: bool = False):
+        super().shutdown(wait=wait and not cancel, cancel_futures=cancel_futures or cancel)
+
+
+class _Ray:
+    """Ray: the same jobs as remote tasks; ``ObjectRef.future()`` gives concurrent futures."""
+
+    def __init__(self, cfg: BenchConfig) -> None:
+        from ..errors import require
+
+        ray = require("ray", "ray", "the ray executor")
+        self.ray = ray
+        self._tmp = None
+        env = {
+            "env_vars": {
+                "PYTHONPATH": os.pathsep.join(
+                    [p for p in (os.environ.get("PYTHONPATH", ""), os.getcwd()) if p]
+                )
+            }
+        }
+        if not ray.is_initialized():
+            if cfg.address:
+                ray.init(address=cfg.address, runtime_env=env, log_to_driver=False)
+            else:
+                # A short temp dir: Ray's unix socket paths must stay under ~107 characters.
+                self._tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+                ray.init(
+                    num_cpus=cfg.workers,
+                    _temp_dir=self._tmp,
+                    include_dashboard=False,
+                    runtime_env=env,
+                    log_to_driver=False,
+                )
+            self._owns = True
+        else:
+            self._owns = False
+        self._remote = {}
+
+    def submit(self, fn: Any, *args: Any) -> Future:
+        if fn not in self._remote:
+            self._remote[fn] = self.ray.remote(fn)
+        return self._remote[fn].remote(*args).future()
+
+    def results(self, fn: Any, jobs: dict[Any, tuple]) -> Iterator[tuple[Any, Any]]:
+        return _as_completed(self.submit, fn, jobs)
+
+    def shutdown(self, cancel: bool = False) -> None:
+        if self._owns:
+            self.ray.shutdown()
+
+
+def _executor(cfg: BenchConfig) -> Any:
+    if cfg.executor == "ray":
+        return _Ray(cfg)
+    if cfg.workers == 1:
+        return _Inline()
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
+    return _Pool(max_workers=cfg.workers, mp_context=ctx)
+
+
+def pending(cfg: BenchConfig, store: ResultStore) -> list[tuple[str, str, int]]:
+    """(task, method, run) not yet in the store, in a stable order."""
+    done = store.done()
+    return [
+        (t, m, r)
+        for t in cfg.tasks
+        for r in range(cfg.runs)
+        for m in cfg.methods
+        if (t, m, cfg.proposer_key(m), r) not in done
+    ]
+
+
+def run_bench(
+    cfg: BenchConfig, *, stop_after: int | None = None, progress: bool = True, report: bool = True
+) -> Path:
+    """Run (or resume) a bench and write its outputs; returns ``DIR``.
+
+    Args:
+        cfg: the bench.
+        stop_after: stop (KeyboardInterrupt) once at least this many runs were stored (checked
+            when a (task, run) job returns): simulates a kill.
+        progress: show a rich progress bar with ETA.
+        report: write results.csv, tables and figures at the end.
+    """
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = ResultStore(out / "results.sqlite")
+    store.set_meta("config", asdict(cfg))
+    todo = pending(cfg, store)
+    by_group: dict[tuple[str, int], list[str]] = {}
+    for t, m, r in todo:
+        by_group.setdefault((t, r), []).append(m)
+    keys = {m: cfg.proposer_key(m) for m in cfg.methods}
+    cfgd = {"vlm": cfg.vlm, "base_url": cfg.base_url, "toolkit": cfg.toolkit, "proposer_keys": keys}
+    # Remote Ray workers cannot see this disk; local ones (pool, inline, local Ray) can.
+    store_path = None if (cfg.executor == "ray" and cfg.address) else str(store.path)
+    ex = _executor(cfg)
+    stored = 0
+    bar = _Progress(len(todo), progress)
+    jobs = {(t, r): (t, r, ms, cfgd, store_path) for (t, r), ms in by_group.items()}
+    try:
+        for (t, r), result in ex.results(group_job, jobs):
+            for m, rows in result:
+                store.add(t, m, keys[m], r, rows)
+                stored += 1
+                bar.advance(f"{t} {m} run {r}")
+            if stop_after is not None and stored >= stop_after:
+                raise KeyboardInterrupt(f"stop_after={stop_after}")
+    except BaseException:
+        ex.shutdown(cancel=True)
+        bar.close()
+        raise
+    bar.close()
+    ex.shutdown()
+    if report:
+        from .report import write_report
+
+        write_report(cfg, store)
+    return out
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.p = None
+        if enabled and total:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.p = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+            )
+            self.p.start()
+            self.task = self.p.add_task("bench", total=total)
+
+    def advance(self, what: str) -> None:
+        if self.p:
+            self.p.update(self.task, advance=1, description=f"bench [dim]{what}[/]")
+
+    def close(self) -> None:
+        if self.p:
+            self.p.stop()

@@ -1,0 +1,171 @@
+"""``trace-forecast critic eval``: the critic against a random perturbation baseline, per task.
+
+Held-out episodes of the built-in tasks (seeds ``EVAL_SEED_BASE + i``, disjoint from the training
+seeds, on the evaluation geometry the critic never trained on). At each evaluated update the offline
+proposer answers ``parents_per_update`` parents; the critic makes K counterfactuals of each, the
+baseline perturbs the same parents at random with the same number of samples (latent control
+offsets ~ N(0, σ²) held over three random segments, at each σ in ``BASELINE_SIGMAS``, best kept, through the same kinematic rollout, so both
+are kinematically feasible and differ only in where they go). The exact world model judges both.
+
+Per task: ``accept_rate`` (accepted / generated), ``mean_distance_m`` (max-over-time distance of an
+accepted counterfactual from its parent), ``novel_coverage_per_sample`` (Γ* members covered by
+accepted counterfactuals but by no feasible parent, / samples), the same for the baseline, and
+their ratio.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .data import FAMILIES, offline_parents
+from .torch_kin import control_bounds, from_latent, parent_controls, to_latent
+
+EVAL_SEED_BASE = 500
+# The baseline runs at each of these latent scales and reports the best per task (by novel coverage
+# per sample): the strongest random perturbation, not one picked to flatter the critic.
+BASELINE_SIGMAS = (0.03, 0.1, 0.3, 1.0)
+
+
+def random_counterfactuals(
+    sc, parents: np.ndarray, k: int, rng: np.random.Generator, sigma: float = 0.3
+) -> np.ndarray:
+    """The baseline: ``parents (B, T, 4)`` → ``(B, k, T, 4)`` random control-space perturbations.
+
+    Latent offsets ~ N(0, sigma²), one per segment, three segments with random cut points,
+    added like the critic's offsets and rolled out with the same kinematic model.
+    """
+    from ..sim.kinematics import rollout
+
+    B, T, _ = parents.shape
+    n = B * k
+    centre, half = control_bounds(sc.limits)
+    z = to_latent(parent_controls(parents, sc.dt_s), centre, half)  # (B, T-1, 2)
+    levels = sigma * rng.normal(size=(n, 3, 2))
+    cuts = np.sort(rng.uniform(0, 1, (n, 2)), axis=1)
+    t = (np.arange(T - 1) + 0.5) / (T - 1)
+    seg = (t[None, :, None] > cuts[:, None, :]).sum(-1)  # (n, T-1) in 0..2
+    off = np.take_along_axis(levels, seg[..., None].repeat(2, -1), axis=1)
+    u = from_latent(np.repeat(z, k, axis=0) + off, centre, half)
+    out = rollout(np.repeat(parents[:, 0], k, axis=0), u, sc.dt_s, sc.limits)
+    return out.reshape(B, k, T, 4)
+
+
+def _score(gt, wm, sc, t0, obs, parents, pfeas, cand, eps) -> dict[str, float]:
+    from ..evaluate.metrics import covered_mask
+
+    B, K, T, _ = cand.shape
+    flat = cand.reshape(B * K, T, 4)
+    v = wm.check(flat, t0_s=t0, observations=obs)
+    acc = np.asarray(v.feasible, bool)
+    by_parent = covered_mask(gt, parents, eps, pfeas)
+    by_cf = covered_mask(gt, flat, eps, acc)
+    d = np.linalg.norm(cand[..., :2] - parents[:, None, :, :2], axis=-1).max(-1).reshape(-1)
+    reasons: dict[str, int] = {}
+    for r, ok in zip(v.reasons, acc, strict=True):
+        if not ok:
+            for c in r:
+                reasons[c] = reasons.get(c, 0) + 1
+    return {
+        "samples": float(B * K),
+        "accepted": float(acc.sum()),
+        "novel": float((by_cf & ~by_parent).sum()),
+        "dist_sum": float(d[acc].sum()),
+        "gt_size": float(len(gt)),
+        "parent_covered": float(by_parent.sum()),
+        "reasons": reasons,
+    }
+
+
+def evaluate_critic(
+    critic=None,
+    tasks: tuple[str, ...] = FAMILIES,
+    episodes: int = 3,
+    updates: tuple[int, ...] = (0, 2, 4),
+    parents_per_update: int = 16,
+    seed: int = 0,
+) -> dict[str, dict[str, Any]]:
+    """Per task the critic's and the baseline's scores (see module docstring)."""
+    from ..evaluate.groundtruth import ground_truth
+    from ..propose.backends.offline import OfflineProposer
+    from ..scenario.registry import make_scenario
+    from ..sim.episode import make_episode
+    from ..world.model import WorldModel
+    from .inference import load_critic
+
+    critic = critic or load_critic()
+    out: dict[str, dict[str, Any]] = {}
+    for task in tasks:
+        t_start = time.perf_counter()
+        sc = make_scenario(task)
+        wm = WorldModel(sc)
+        eps = float(sc.spec.evaluation.epsilon_m)
+        tot: dict[Any, list[dict]] = {"critic": []}
+        n_updates = 0
+        for e in range(episodes):
+            ep = make_episode(sc, EVAL_SEED_BASE + e)
+            prop = OfflineProposer(seed=EVAL_SEED_BASE + e)
+            for i in updates:
+                if i >= len(ep.update_times_s):
+                    continue
+                t0 = float(ep.update_times_s[i])
+                obs = tuple(ep.observations_until(i))
+                parents = offline_parents(prop, sc, ep, i, parents_per_update, seed + 7 * e + i)
+                if len(parents) == 0:
+                    continue
+                pfeas = np.asarray(wm.check(parents, t0_s=t0, observations=obs).feasible, bool)
+                gt = ground_truth(sc, ep.estimate(i), world=wm).trajectories
+                cf = critic.counterfactuals(sc, parents, t0, obs)
+                tot["critic"].append(_score(gt, wm, sc, t0, obs, parents, pfeas, cf, eps))
+                for j, sigma in enumerate(BASELINE_SIGMAS):
+                    rng = np.random.default_rng([seed, e, i, j])
+                    base = random_counterfactuals(sc, parents, cf.shape[1], rng, sigma)
+                    tot.setdefault(sigma, []).append(
+                        _score(gt, wm, sc, t0, obs, parents, pfeas, base, eps)
+                    )
+                n_updates += 1
+        out[sc.id] = _summarise(tot, n_updates, time.perf_counter() - t_start)
+    return out
+
+
+def _agg(rows: list[dict], key: str) -> float:
+    return float(sum(r[key] for r in rows))
+
+
+def _side(rows: list[dict]) -> dict[str, Any]:
+    n = max(_agg(rows, "samples"), 1.0)
+    acc = _agg(rows, "accepted")
+    reasons: dict[str, int] = {}
+    for r in rows:
+        for c, v in r["reasons"].items():
+            reasons[c] = reasons.get(c, 0) + v
+    return {
+        "accept_rate": acc / n,
+        "novel_coverage_per_sample": _agg(rows, "novel") / n,
+        "mean_distance_m": _agg(rows, "dist_sum") / max(acc, 1.0),
+        "samples": int(n),
+        "rejections": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
+    }
+
+
+def _summarise(tot: dict[Any, list[dict]], n_updates: int, seconds: float) -> dict[str, Any]:
+    res: dict[str, Any] = {"updates": n_updates, **_side(tot["critic"])}
+    sweep = {s: _side(rows) for s, rows in tot.items() if s != "critic"}
+    best = max(sweep, key=lambda s: sweep[s]["novel_coverage_per_sample"]) if sweep else None
+    if best is not None:
+        res.update({f"baseline_{k}": v for k, v in sweep[best].items()})
+        res["baseline_sigma"] = best
+        res["baseline_sweep"] = {
+            str(s): {k: sweep[s][k] for k in ("accept_rate", "novel_coverage_per_sample")}
+            for s in sweep
+        }
+    b = res.get("baseline_novel_coverage_per_sample", 0.0)
+    res["novel_ratio_vs_baseline"] = res["novel_coverage_per_sample"] / b if b > 0 else None
+    res["mean_gt_size"] = _agg(tot["critic"], "gt_size") / max(n_updates, 1)
+    res["parent_coverage"] = _agg(tot["critic"], "parent_covered") / max(
+        _agg(tot["critic"], "gt_size"), 1.0
+    )
+    res["seconds"] = round(seconds, 1)
+    return res

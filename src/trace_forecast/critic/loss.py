@@ -1,0 +1,239 @@
+"""The critic's training loss L = α·L_feas + β·L_div (paper eq. in §IV-B), differentiable in torch.
+
+L_feas is a smooth surrogate of the world model's F on the waypoints of Ξ*: squared hinges on the
+footprint's signed distance to the navigable boundary, obstacles and restricted zones (sampled from
+the scenario raster at the footprint's corners, edge midpoints and centre), on speed outside the
+limits, on distance from the observations beyond their gate, and on the rules that apply:
+
+* ``sep.observer``: centre distance to the observer below the minimum separation;
+* ``road.wrong_way`` / ``road.oncoming_lane``: heading against the travel direction of the lane
+  the centre is in (the checker allows a short overtaking stint; the surrogate does not);
+* ``colreg.r9``: in a two-way channel, the centre on the port half (relative to own heading);
+* ``colreg.r14`` / ``colreg.r17``: net heading change to port beyond 0.2 rad.
+
+``colreg.r13`` and ``r15`` (geometry of who crosses ahead of whom) have no surrogate: the exact
+checker filters them. Acceleration and curvature need none: Ξ* comes out of the kinematic model.
+L_div rewards each head's max-over-time distance from the parent up to a margin (in units of the
+task's ε) and the distance between heads, so the K heads do not collapse onto one manoeuvre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+
+@dataclass
+class SceneTensors:
+    """What the surrogate needs of one scenario, as tensors (built once per scenario)."""
+
+    grid: torch.Tensor  # (8, H, W), see raster.CHANNELS
+    extent: tuple[float, float, float, float]
+    limits: object
+    footprint: tuple[float, float]
+    rule_ids: tuple[str, ...]
+    params: dict[str, dict[str, float]]  # rule id → parameters, defaults filled in
+    epsilon_m: float
+    dt_s: float
+
+
+def _rule_params(scenario) -> dict[str, dict[str, float]]:
+    """Rule parameters as the world model reads them (its defaults filled in)."""
+    try:
+        from ..world.rules import rule_params
+    except ImportError:  # world model not installed: the file's own values
+        return {r.id: dict(r.params) for r in scenario.rules}
+    return rule_params(scenario)
+
+
+def scene_tensors(scenario) -> SceneTensors:
+    """The (cached) tensors of ``scenario``'s raster and rules."""
+    from .raster import scenario_raster
+
+    st = scenario._extra.get("critic_scene_tensors")
+    if st is None:
+        r = scenario_raster(scenario)
+        st = SceneTensors(
+            grid=torch.from_numpy(r.grid),
+            extent=r.extent,
+            limits=scenario.limits,
+            footprint=scenario.footprint,
+            rule_ids=tuple(x.id for x in scenario.rules),
+            params=_rule_params(scenario),
+            epsilon_m=float(scenario.spec.evaluation.epsilon_m),
+            dt_s=scenario.dt_s,
+        )
+        scenario._extra["critic_scene_tensors"] = st
+    return st
+
+
+def sample_grid(st: SceneTensors, xy: torch.Tensor) -> torch.Tensor:
+    """Bilinear raster samples at map points ``(..., 2)`` [m] → ``(..., 8)``."""
+    xmin, ymin, xmax, ymax = st.extent
+    shp = xy.shape[:-1]
+    g = xy.reshape(1, -1, 1, 2)
+    g = torch.stack(
+        [2 * (g[..., 0] - xmin) / (xmax - xmin) - 1, 2 * (g[..., 1] - ymin) / (ymax - ymin) - 1], -1
+    )
+    out = F.grid_sample(
+        st.grid.to(device=xy.device, dtype=xy.dtype)[None],
+        g,
+        mode="bilinear",
+        padding_mode="border",
+        align_corners=True,
+    )
+    return out[0, :, :, 0].T.reshape(*shp, st.grid.shape[0])
+
+
+def footprint_points(states: torch.Tensor, length_m: float, width_m: float) -> torch.Tensor:
+    """Corners, edge midpoints and centre of the footprint: ``(..., 4)`` → ``(..., 9, 2)`` [m]."""
+    kw = {"dtype": states.dtype, "device": states.device}
+    lx = torch.tensor([1, -1, -1, 1, 1, 0, -1, 0, 0], **kw) * length_m / 2
+    ly = torch.tensor([1, 1, -1, -1, 0, 1, 0, -1, 0], **kw) * width_m / 2
+    c, s = torch.cos(states[..., 2:3]), torch.sin(states[..., 2:3])
+    px = states[..., 0:1] + lx * c - ly * s
+    py = states[..., 1:2] + lx * s + ly * c
+    return torch.stack([px, py], dim=-1)
+
+
+def feasibility_terms(
+    st: SceneTensors,
+    states: torch.Tensor,
+    observer_xy: torch.Tensor | None = None,
+    obs_targets: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    margin_m: float | None = None,
+) -> dict[str, torch.Tensor]:
+    """Per-trajectory surrogate violations ``{name: (N,)}``, 0 where the surrogate sees none.
+
+    Args:
+        states: ``(N, T, 4)`` Ξ* in the map frame.
+        observer_xy: ``(N, T, 2)`` observer positions at the same times [m].
+        obs_targets: (step index ``(M,)`` long, position ``(M, 2)`` [m], gate radius ``(M,)`` [m])
+            of observations inside the time grid, shared by all N.
+        margin_m: clearance demanded beyond the exact limits (default 5 % of the footprint width).
+    """
+    L, W = st.footprint
+    m = 0.05 * W if margin_m is None else margin_m
+    lim = st.limits
+    pts = footprint_points(states, L, W)  # (N, T, 9, 2)
+    smp = sample_grid(st, pts)  # (N, T, 9, 8)
+    centre = smp[:, :, -1]
+    unit = W  # normalise lengths so the terms are comparable across domains
+
+    def hinge(x: torch.Tensor) -> torch.Tensor:  # (N, T, ...) → (N,)
+        # Squared hinge near the limit, linear beyond one footprint width (Huber): a parent far
+        # off the map must not swamp the batch.
+        r = F.relu(x) / unit
+        return torch.where(r < 1, r * r, 2 * r - 1).flatten(1).sum(1)
+
+    terms = {
+        "map.offroad": hinge(m - smp[..., 0]),
+        "map.collision": hinge(m - smp[..., 1]),
+        "map.restricted": hinge(m - smp[..., 2]),
+        "kin.speed": hinge((states[..., 3] - lim.max_speed_mps) * st.dt_s)
+        + hinge((lim.min_speed_mps - states[..., 3]) * st.dt_s),
+    }
+    h = states[..., 2]
+    hc, hs = torch.cos(h), torch.sin(h)
+    P = st.params
+    if observer_xy is not None and ("sep.observer" in P or "colreg.r13" in P):
+        # r13 (keep clear while overtaking) is approximated by a larger separation.
+        sep = max(
+            P.get("sep.observer", {}).get("min_sep_m", 0.0),
+            P.get("colreg.r13", {}).get("clear_m", 0.0),
+        )
+        d = torch.linalg.norm(states[..., :2] - observer_xy, dim=-1)
+        terms["sep.observer"] = hinge(sep + m - d)
+    if "road.wrong_way" in P or "road.oncoming_lane" in P:
+        # Contraflow: inside a directed lane and agreeing with none of the lanes there.
+        a1 = hc * centre[..., 4] + hs * centre[..., 5]
+        a2 = torch.where(
+            centre[..., 6] > 0.5, hc * centre[..., 7] + hs * centre[..., 8], -torch.ones_like(a1)
+        )
+        terms["road.wrong_way"] = hinge(centre[..., 3] * (0.05 - torch.maximum(a1, a2)) * L)
+    if "colreg.r9" in P:
+        along = hc * centre[..., 10] + hs * centre[..., 11]
+        port = centre[..., 12] * torch.where(along >= 0, 1.0, -1.0)  # [m] + on the port half
+        tol = P["colreg.r9"].get("port_tolerance_m", 0.0)
+        terms["colreg.r9"] = hinge(centre[..., 9] * (port - tol + m))
+    if observer_xy is not None and ("colreg.r14" in P or "colreg.r17" in P):
+        terms.update(_port_turn_terms(states, observer_xy, P, hinge, L, m))
+    if obs_targets is not None and len(obs_targets[0]):
+        idx, z, gate = obs_targets
+        d = torch.linalg.norm(states[:, idx, :2] - z, dim=-1)
+        terms["obs.inconsistent"] = hinge(d - gate)
+    return terms
+
+
+def _port_turn_terms(states, observer_xy, P, hinge, length_m: float, margin_m: float) -> dict:
+    """r14 / r17: no net turn to port beyond ``max_port_deg`` up to the closest approach; r14 also
+    passes port to port (observer on the target's port side at the CPA). The encounter test of
+    the checker (range, sectors, CPA) is not reproduced: the surrogate applies whenever the rule
+    does, which is conservative."""
+    T = states.shape[1]
+    d = torch.linalg.norm(states[..., :2] - observer_xy, dim=-1)
+    kcpa = d.detach().argmin(dim=1)  # (N,)
+    ks = torch.arange(T, device=states.device)
+    dh = torch.remainder(states[:, 1:, 2] - states[:, :-1, 2] + np.pi, 2 * np.pi) - np.pi
+    cum = torch.cat([torch.zeros_like(dh[:, :1]), torch.cumsum(dh, dim=1)], dim=1)
+    before = (ks[None] <= kcpa[:, None]).to(states.dtype)
+    out = {}
+    for rid in ("colreg.r14", "colreg.r17"):
+        if rid in P:
+            lim = np.radians(P[rid].get("max_port_deg", 5.0)) - 0.02
+            out[rid] = hinge(before * (cum - lim) * length_m)
+    if "colreg.r14" in P:
+        i = torch.arange(len(states), device=states.device)
+        rel = observer_xy[i, kcpa] - states[i, kcpa, :2]
+        h = states[i, kcpa, 2]
+        left = -torch.sin(h) * rel[:, 0] + torch.cos(h) * rel[:, 1]  # [m], + observer to port
+        inner = ((kcpa > 0) & (kcpa < T - 1)).to(states.dtype)
+        out["colreg.r14.cpa"] = hinge((inner * (margin_m - left))[:, None])
+    return out
+
+
+def feasibility_loss(st: SceneTensors, states: torch.Tensor, **kw) -> torch.Tensor:
+    """Sum of :func:`feasibility_terms` per trajectory ``(N,)``."""
+    return torch.stack(list(feasibility_terms(st, states, **kw).values())).sum(0)
+
+
+def diversity_loss(
+    parents_xy: torch.Tensor, children_xy: torch.Tensor, margin_m: float, head_weight: float
+) -> torch.Tensor:
+    """−(mean capped distance from the parent + head_weight · mean capped distance between heads).
+
+    Args:
+        parents_xy: ``(B, T, 2)``; children_xy: ``(B, K, T, 2)`` [m]. Distances are max over time,
+            the same measure coverage uses, capped at ``margin_m``.
+    """
+    d_par = torch.linalg.norm(children_xy - parents_xy[:, None], dim=-1).amax(-1)  # (B, K)
+    r_par = torch.clamp(d_par / margin_m, max=1.0).mean()
+    K = children_xy.shape[1]
+    if K < 2:
+        return -r_par
+    diff = children_xy[:, :, None] - children_xy[:, None]  # (B, K, K, T, 2)
+    d_kk = torch.sqrt((diff * diff).sum(-1) + 1e-9).amax(-1)
+    off = ~torch.eye(K, dtype=torch.bool)
+    r_kk = torch.clamp(d_kk[:, off] / margin_m, max=1.0).mean()
+    return -(r_par + head_weight * r_kk)
+
+
+def observation_targets(
+    observations, t0_s: float, dt_s: float, n_points: int, gate_sigmas: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Observations that fall on the time grid ``t0 + k dt`` (k < n_points), nearest waypoint."""
+    idx, z, gate = [], [], []
+    for o in observations or ():
+        k = (o.t_s - t0_s) / dt_s
+        if -1e-6 <= k <= n_points - 1 + 1e-6:
+            idx.append(round(k))
+            z.append(o.xy)
+            gate.append(gate_sigmas * o.sigma_m)
+    return (
+        torch.tensor(idx, dtype=torch.long),
+        torch.tensor(np.asarray(z, dtype=np.float32).reshape(-1, 2)),
+        torch.tensor(gate, dtype=torch.float32),
+    )

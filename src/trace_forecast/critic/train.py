@@ -1,0 +1,249 @@
+"""Training N_φ on randomised task variants: L = α·L_feas + β·L_div, Adam, checkpoints, resume.
+
+Determinism: the data set comes from ``seed``; each step draws its batch from
+``default_rng([seed, step])``, so a resumed run draws exactly what an uninterrupted one would.
+A checkpoint ``train_state.pt`` (model, optimiser, step, loss history; tensors and numbers only, read
+back with ``weights_only=True``) is written every ``ckpt_every`` steps; ``resume=True`` continues from
+it. At the end ``critic.pt`` + ``critic.json`` (config, sha256, how it was trained) are written.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import CheckpointError
+from .config import WEIGHTS_NAME, CriticConfig, write_checkpoint_config
+from .data import FAMILIES, VariantData, builtin_spec_dict, make_variant, variant_data
+
+STATE_NAME = "train_state.pt"
+
+
+def build_dataset(
+    specs: dict[str, dict[str, Any]],
+    seed: int,
+    n_variants: int = 6,
+    n_eps: int = 2,
+    per_start: int = 12,
+) -> dict[str, list[VariantData]]:
+    """Per family, ``n_variants`` randomised variants with their parents (seeded)."""
+    rng = np.random.default_rng([seed, 7919])
+    out: dict[str, list[VariantData]] = {}
+    for fam, spec in specs.items():
+        out[fam] = []
+        for j in range(n_variants):
+            sc = make_variant(spec, rng, f"{spec['id']}-critic-train-{j}")
+            out[fam].append(variant_data(sc, fam, rng, n_eps=n_eps, per_start=per_start))
+    return out
+
+
+def default_specs() -> dict[str, dict[str, Any]]:
+    """The five built-in task families' spec dicts."""
+    return {f: builtin_spec_dict(f) for f in FAMILIES}
+
+
+def batch_loss(
+    critic, vd: VariantData, idx: np.ndarray, n_points: int
+) -> tuple[Any, dict[str, float]]:
+    """L on parents ``vd.parents[idx, :n_points]`` (a torch scalar) and its parts for logging."""
+    import torch
+
+    from .loss import diversity_loss, feasibility_terms
+    from .torch_kin import rollout_torch
+
+    sc, cfg = vd.scenario, critic.cfg
+    par = vd.parents[idx, :n_points]
+    B, T, _ = par.shape
+    K = cfg.k_heads
+    dev = critic.device
+    off = critic.latent_offsets(sc, par, vd.t0_s[idx])
+    u = critic.controls(sc, par, off).reshape(B * K, T - 1, 2)
+    init = torch.from_numpy(np.repeat(par[:, 0], K, axis=0).astype(np.float32)).to(dev)
+    states = rollout_torch(init, u, sc.dt_s, sc.limits)
+    st = critic.scene(sc)["st"]
+    obs_xy = torch.from_numpy(
+        np.repeat(vd.observer_xy[idx, :n_points], K, axis=0).astype(np.float32)
+    )
+    terms = feasibility_terms(st, states, observer_xy=obs_xy.to(dev))
+    feas = torch.stack(list(terms.values())).sum(0).mean()
+    par_xy = torch.from_numpy(par[..., :2].astype(np.float32)).to(dev)
+    div = diversity_loss(
+        par_xy,
+        states.view(B, K, T, 4)[..., :2],
+        cfg.div_margin_eps * st.epsilon_m,
+        cfg.head_div_weight,
+    )
+    loss = cfg.alpha * feas + cfg.beta * div
+    return loss, {"loss": loss.item(), "feas": feas.item(), "div": div.item()}
+
+
+def _save_state(path: Path, critic, opt, sched, step: int, history: list[list[float]]) -> None:
+    import torch
+
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {
+            "model": critic.net.state_dict(),
+            "opt": opt.state_dict(),
+            "sched": sched.state_dict(),
+            "step": step,
+            "history": torch.tensor(history, dtype=torch.float64),
+        },
+        tmp,
+    )
+    tmp.replace(path)  # atomic: an interruption never leaves a half-written checkpoint
+
+
+def train_critic(
+    steps: int = 1500,
+    seed: int = 0,
+    out_dir: str | Path = "critic-run",
+    resume: bool = False,
+    cfg: CriticConfig | None = None,
+    specs: dict[str, dict[str, Any]] | None = None,
+    batch_per_family: int = 32,
+    lr: float = 2e-3,
+    ckpt_every: int = 100,
+    n_variants: int = 6,
+    progress: bool = True,
+    threads: int | None = None,
+    stop_after: int | None = None,
+) -> dict[str, Any]:
+    """Train a critic from scratch (or resume) and write a loadable checkpoint to ``out_dir``.
+
+    ``stop_after`` ends the run after that many steps of this call, as an interruption would (the
+    last periodic checkpoint stays; no final weights): tests use it to check ``resume``.
+
+    Returns:
+        ``{"out_dir", "steps", "seconds", "history": [[step, loss, feas, div], ...], "device"}``.
+    """
+    import torch
+
+    from .inference import CounterfactualCritic
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = cfg or CriticConfig()
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    specs = specs or default_specs()
+    t_start = time.perf_counter()
+    data = build_dataset(specs, seed, n_variants=n_variants)
+    t_data = time.perf_counter() - t_start
+    critic = CounterfactualCritic(cfg)
+    critic.net.to(device)
+    critic.net.train()
+    opt = torch.optim.AdamW(critic.net.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / 50) * (0.1 + 0.9 * max(0.0, 1 - s / steps))
+    )
+    step0, history = 0, []
+    state_path = out / STATE_NAME
+    if resume and state_path.exists():
+        try:
+            st = torch.load(state_path, map_location=device, weights_only=True)
+            critic.net.load_state_dict(st["model"])
+            opt.load_state_dict(st["opt"])
+            sched.load_state_dict(st["sched"])
+        except Exception as e:
+            raise CheckpointError(
+                f"cannot resume from {state_path}: {e}; delete it to start afresh"
+            ) from e
+        step0 = int(st["step"])
+        history = st["history"].tolist()
+    fams = list(data)
+    lengths = [cfg.n_steps + 1] * 2 + [cfg.n_steps // 3 + 1, 2 * cfg.n_steps // 3 + 1]
+    bar = _progress(progress, steps, step0)
+    t_loop = time.perf_counter()
+    for step in range(step0, steps):
+        if stop_after is not None and step - step0 >= stop_after:
+            if bar is not None:
+                bar[0].stop()
+            return {
+                "out_dir": str(out),
+                "steps": step,
+                "seconds": time.perf_counter() - t_loop,
+                "history": history,
+                "device": device,
+                "config": asdict(cfg),
+                "interrupted": True,
+            }
+        rng = np.random.default_rng([seed, step])
+        n_pts = int(lengths[rng.integers(len(lengths))])
+        opt.zero_grad()
+        logs = np.zeros(3)
+        for fam in fams:
+            vd = data[fam][rng.integers(len(data[fam]))]
+            n_pts_f = min(n_pts, vd.parents.shape[1])
+            idx = rng.integers(0, len(vd.parents), batch_per_family)
+            loss, parts = batch_loss(critic, vd, idx, n_pts_f)
+            (loss / len(fams)).backward()
+            logs += np.array([parts["loss"], parts["feas"], parts["div"]]) / len(fams)
+        torch.nn.utils.clip_grad_norm_(critic.net.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        history.append([step, *logs.tolist()])
+        if bar is not None:
+            bar[0].update(
+                bar[1],
+                advance=1,
+                description=f"loss {logs[0]:+.3f} feas {logs[1]:.3f} div {logs[2]:+.3f}",
+            )
+        if (step + 1) % ckpt_every == 0 or step + 1 == steps:
+            _save_state(state_path, critic, opt, sched, step + 1, history)
+    if bar is not None:
+        bar[0].stop()
+    seconds = time.perf_counter() - t_loop
+    critic.net.to("cpu")
+    torch.save(critic.net.state_dict(), out / WEIGHTS_NAME)
+    info = {
+        "command": f"trace-forecast critic train --steps {steps} --seed {seed} --out {out}",
+        "steps": steps,
+        "seed": seed,
+        "families": fams,
+        "n_variants": n_variants,
+        "batch_per_family": batch_per_family,
+        "lr": lr,
+        "device": device,
+        "data_seconds": round(t_data, 1),
+        "train_seconds_this_run": round(seconds, 1),
+        "torch_threads": torch.get_num_threads(),
+        "history_every_10": [h for h in history if int(h[0]) % 10 == 0 or int(h[0]) == steps - 1],
+    }
+    write_checkpoint_config(out, cfg, out / WEIGHTS_NAME, training=info)
+    return {
+        "out_dir": str(out),
+        "steps": steps,
+        "seconds": seconds,
+        "history": history,
+        "device": device,
+        "config": asdict(cfg),
+    }
+
+
+def _progress(enabled: bool, total: int, done: int):
+    if not enabled:
+        return None
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    p = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    p.start()
+    return p, p.add_task("training", total=total, completed=done)

@@ -1,0 +1,69 @@
+"""Numba twin of :func:`trace_forecast.sim.kinematics.arc_step` for the Γ* lattice (hot path).
+
+The lattice rolls out ~1e6 state-steps per update; numpy's ``arc_step`` costs ~0.4 µs per
+state-step there (temporaries), this fused loop ~20 ns. It is the same model, line by line (same
+clipping order, same small-angle branch, same angle wrap); ``tests/test_evaluate_groundtruth.py``
+checks it against :func:`~trace_forecast.sim.kinematics.rollout` to 1e-12.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def roll_segments(
+    start: np.ndarray,
+    accel: np.ndarray,
+    klevel: np.ndarray,
+    steps: int,
+    dt: float,
+    vmin: float,
+    vmax: float,
+    amax: float,
+    dmax: float,
+    kmax: float,
+    wmax: float,
+) -> np.ndarray:
+    """``start (B, 4)``, ``accel (B,)`` [m/s²], ``klevel (B,)`` → ``(B, steps, 4)`` waypoints.
+
+    The curvature of each step is ``klevel × min(kmax, wmax / v_mean)``: a fraction of the
+    tightest legal turn at the step's mean speed (docs/protocol.md).
+    """
+    B = start.shape[0]
+    out = np.empty((B, steps, 4))
+    two_pi = 2.0 * math.pi
+    for b in range(B):
+        x = start[b, 0]
+        y = start[b, 1]
+        h = start[b, 2]
+        v0 = start[b, 3]
+        for k in range(steps):
+            lo = max(-dmax, (vmin - v0) / dt)
+            hi = min(amax, (vmax - v0) / dt)
+            a = min(max(accel[b], lo), hi)
+            v1 = v0 + a * dt
+            s = 0.5 * (v0 + v1) * dt
+            vmean = max(0.5 * (v0 + v1), 1e-9)
+            kap = klevel[b] * min(kmax, wmax / vmean)
+            kap = min(max(kap, -kmax), kmax)
+            kap = min(max(kap, -wmax / vmean), wmax / vmean)
+            dh = kap * s
+            if abs(dh) < 1e-9:
+                dx = s * math.cos(h + 0.5 * dh)
+                dy = s * math.sin(h + 0.5 * dh)
+            else:
+                dx = (math.sin(h + dh) - math.sin(h)) / kap
+                dy = (math.cos(h) - math.cos(h + dh)) / kap
+            x = x + dx
+            y = y + dy
+            h = (h + dh + math.pi) % two_pi - math.pi
+            v0 = v1
+            out[b, k, 0] = x
+            out[b, k, 1] = y
+            out[b, k, 2] = h
+            out[b, k, 3] = v1
+    return out

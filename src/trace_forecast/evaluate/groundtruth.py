@@ -1,0 +1,451 @@
+"""Ground truth Γ*(t): every lattice trajectory from a state consistent with Ω(t) that satisfies F.
+
+Enumeration (docs/protocol.md, "Ground truth"):
+
+* **roots** — the estimate's position, with ``heading_samples`` headings evenly spread over
+  ``heading ± heading_sigma`` and ``speed_samples`` speeds over ``speed ± speed_sigma`` (clipped to
+  the limits; duplicates after clipping dropped); if noise put that position where no lattice
+  trajectory survives, the roots move to the nearest position inside the observation gate that
+  gives a non-empty Γ* (:func:`gate_offsets`);
+* **control lattice** — the horizon (``scenario.n_steps`` steps) is cut into ``segments`` segments;
+  each segment holds one (acceleration, curvature) pair: ``accel level × max accel`` (× max decel
+  when negative) and ``curvature level × the tightest legal curvature at the step's mean speed``,
+  i.e. ``min(1 / min_turn_radius, max_yaw_rate / v)`` (a plain ``× 1 / min_turn_radius`` would be
+  clipped to the same yaw-rate-limited turn at most car speeds, collapsing the levels);
+* **BFS** — level by level: every node is continued with every control pair through the one
+  kinematic model (:func:`~trace_forecast.sim.kinematics.arc_step`); children that violate F are
+  pruned (the world model checks the whole prefix from ``t0_s``, so rules that depend on the
+  encounter geometry at ``t0_s`` see it; F is per transition, so pruning a prefix is exact); the
+  survivors are deduplicated on an (x, y, heading, speed) grid of their end states, keeping the
+  first in BFS order;
+* Γ* is the set of surviving full-length leaves.
+
+Results are cached on disk (``TRACE_FORECAST_CACHE`` or ``~/.cache/trace-forecast``) as ``.npz``
+keyed by scenario id + spec hash + rounded estimate + lattice; loaded with ``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core import StateEstimate
+from ..scenario.scenario import Limits, Scenario
+from ..scenario.schema import LatticeSpec
+from ..sim.kinematics import wrap_angle
+
+CODE_VERSION = 1  # bump when the enumeration changes: old cache entries then miss
+_ROUND = 4  # decimals the estimate is rounded to in the cache key (0.1 mm, 0.1 mrad)
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Γ* for one measurement update.
+
+    Attributes:
+        trajectories: ``(M, T+1, 4)`` [x m, y m, heading rad, speed m/s] on ``t0_s + k * dt_s``.
+        t0_s: the update time (the estimate's time) [s].
+        dt_s: the scenario's step [s].
+        epsilon_m: the scenario's coverage radius ε [m].
+        seconds: wall time of this call [s] (a cache hit only loads).
+        roots: ``(R, 4)`` the initial states the lattice started from.
+        config_hash: the cache key (scenario id, spec, rounded estimate, lattice, code version).
+        build_seconds: wall time of the enumeration itself [s] (stored with the cache entry).
+        cached: True when this came from the disk cache.
+        level_sizes: surviving nodes after each BFS level (roots first).
+        root_index: ``(M,)`` which root each member starts from.
+        position_offset_m: (dx, dy) the roots were moved from the estimate's position [m]; (0, 0)
+            unless noise put the estimate where Γ* is empty (see :func:`ground_truth`).
+    """
+
+    trajectories: np.ndarray
+    t0_s: float
+    dt_s: float
+    epsilon_m: float
+    seconds: float
+    roots: np.ndarray
+    config_hash: str
+    build_seconds: float = 0.0
+    cached: bool = False
+    level_sizes: tuple[int, ...] = ()
+    root_index: np.ndarray | None = None
+    position_offset_m: tuple[float, float] = (0.0, 0.0)
+
+    def __len__(self) -> int:
+        return int(self.trajectories.shape[0])
+
+    @property
+    def size(self) -> int:
+        return len(self)
+
+
+class _KinematicsOnlyWorld:
+    """Fallback F while :mod:`trace_forecast.world.model` is unavailable: speed limits and the map
+    bounds only (every lattice child already obeys the kinematic limits by construction)."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.bounds = sc.bounds
+
+    def feasible_mask(self, batch: np.ndarray, t0_s: float) -> tuple[np.ndarray, np.ndarray]:
+        x0, y0, x1, y1 = self.bounds
+        bad = (
+            (batch[..., 0] < x0)
+            | (batch[..., 0] > x1)
+            | (batch[..., 1] < y0)
+            | (batch[..., 1] > y1)
+        )
+        first = np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
+        return first < 0, first
+
+
+_WORLDS: dict[str, Any] = {}
+
+
+def _spec_hash(sc: Scenario) -> str:
+    return hashlib.sha256(sc.spec.model_dump_json().encode()).hexdigest()
+
+
+def default_world(sc: Scenario) -> Any:
+    """The scenario's :class:`~trace_forecast.world.model.WorldModel`, built once per spec."""
+    key = _spec_hash(sc)
+    if key not in _WORLDS:
+        from ..world.model import WorldModel  # imported lazily: it compiles numba kernels
+
+        _WORLDS[key] = WorldModel(sc)
+    return _WORLDS[key]
+
+
+def _spread(center: float, sigma: float, n: int) -> np.ndarray:
+    return np.array([center]) if n <= 1 or sigma <= 0 else center + np.linspace(-sigma, sigma, n)
+
+
+def initial_roots(sc: Scenario, estimate: StateEstimate, lattice: LatticeSpec) -> np.ndarray:
+    """``(R, 4)`` initial states consistent with Ω(t): estimate position, ±σ heading and speed."""
+    lim = sc.limits
+    x, y, h, v = (float(c) for c in np.asarray(estimate.state, dtype=float)[:4])
+    hs = _spread(h, float(estimate.heading_sigma_rad), lattice.heading_samples)
+    vs = np.clip(
+        _spread(v, float(estimate.speed_sigma_mps), lattice.speed_samples),
+        lim.min_speed_mps,
+        lim.max_speed_mps,
+    )
+    vs = np.unique(np.round(vs, 12))  # clipping can make samples coincide
+    hh, vv = np.meshgrid(wrap_angle(hs), vs, indexing="ij")
+    n = hh.size
+    return np.stack([np.full(n, x), np.full(n, y), hh.ravel(), vv.ravel()], axis=1)
+
+
+def gate_offsets(estimate: StateEstimate, gate_sigmas: float) -> np.ndarray:
+    """``(K, 2)`` position offsets [m] on a ``0.5 σ`` grid inside the observation gate
+    (``gate_sigmas · σ``), nearest first (then by angle); ``(0, 0)`` first."""
+    sigma = float(estimate.position_sigma_m)
+    if sigma <= 0:
+        return np.zeros((1, 2))
+    g = np.arange(-gate_sigmas, gate_sigmas + 1e-9, 0.5) * sigma
+    dx, dy = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    r = np.hypot(dx, dy)
+    inside = r <= gate_sigmas * sigma + 1e-12
+    dx, dy, r = dx[inside], dy[inside], r[inside]
+    order = np.lexsort((np.arctan2(dy, dx), np.round(r, 9)))
+    return np.c_[dx[order], dy[order]]
+
+
+def segment_steps(n_steps: int, segments: int) -> list[int]:
+    """Steps per segment: ``n_steps`` split as evenly as possible, longer segments first."""
+    segments = min(segments, n_steps)
+    base, extra = divmod(n_steps, segments)
+    return [base + (1 if i < extra else 0) for i in range(segments)]
+
+
+def _controls(lattice: LatticeSpec, lim: Limits) -> tuple[np.ndarray, np.ndarray]:
+    """Every (accel [m/s²], curvature level) pair of the lattice, accel-major order."""
+    acc = np.array(
+        [a * (lim.max_accel_mps2 if a >= 0 else lim.max_decel_mps2) for a in lattice.accel_levels]
+    )
+    aa, kk = np.meshgrid(acc, np.asarray(lattice.curvature_levels, dtype=float), indexing="ij")
+    return aa.ravel(), kk.ravel()
+
+
+def _roll_segment(
+    start: np.ndarray, accel: np.ndarray, klevel: np.ndarray, steps: int, dt_s: float, lim: Limits
+) -> np.ndarray:
+    """``start (B, 4)`` → ``(B, steps, 4)`` new waypoints under constant (accel, curvature level)."""
+    from ._lattice_kernels import roll_segments
+
+    return roll_segments(
+        np.ascontiguousarray(start, dtype=float),
+        np.ascontiguousarray(accel, dtype=float),
+        np.ascontiguousarray(klevel, dtype=float),
+        int(steps),
+        float(dt_s),
+        lim.min_speed_mps,
+        lim.max_speed_mps,
+        lim.max_accel_mps2,
+        lim.max_decel_mps2,
+        lim.max_curvature_1pm,
+        lim.max_yaw_rate_radps,
+    )
+
+
+def _dedup_keys(states: np.ndarray, lattice: LatticeSpec) -> np.ndarray:
+    """One int64 key per end state ``(B, 4)`` on the (x, y, heading, speed) dedup grid."""
+    nh = max(1, int(np.ceil(360.0 / lattice.dedup_heading_deg)))
+    kx = np.floor(states[:, 0] / lattice.dedup_cell_m).astype(np.int64)
+    ky = np.floor(states[:, 1] / lattice.dedup_cell_m).astype(np.int64)
+    kh = np.floor((wrap_angle(states[:, 2]) + np.pi) / np.radians(lattice.dedup_heading_deg))
+    kh = np.mod(kh.astype(np.int64), nh)
+    kv = np.floor(states[:, 3] / lattice.dedup_speed_mps).astype(np.int64)
+    kx -= kx.min()
+    ky -= ky.min()
+    kv -= kv.min()
+    ny, nv = int(ky.max()) + 1, int(kv.max()) + 1
+    return ((kx * ny + ky) * nh + kh) * nv + kv
+
+
+_FULL_ROUNDS = 2  # cells settled one candidate at a time before checking all the rest at once
+_CHUNK = 65536  # children per world-model call (bounds the prefix copies in memory)
+
+
+def _check(
+    world: Any,
+    prefix: np.ndarray,
+    seg: np.ndarray,
+    parent: np.ndarray,
+    cand: np.ndarray,
+    t0_s: float,
+) -> np.ndarray:
+    """Feasibility of children ``cand`` (indices into ``seg`` / ``parent``): whole prefix from t0."""
+    out = np.empty(len(cand), dtype=bool)
+    for i in range(0, len(cand), _CHUNK):
+        c = cand[i : i + _CHUNK]
+        batch = np.concatenate([prefix[parent[c]], seg[c]], axis=1)
+        out[i : i + _CHUNK] = np.asarray(world.feasible_mask(batch, t0_s)[0], dtype=bool)
+    return out
+
+
+def first_feasible_per_cell(
+    keys: np.ndarray, is_feasible: Callable[[np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """For each distinct key, the first index (in index order) whose candidate is feasible.
+
+    The same answer as "check every candidate, then keep the first feasible one per cell", with
+    far fewer checks: each cell's candidates are tried one at a time for ``_FULL_ROUNDS`` rounds
+    (most cells are settled by their first), then the unsettled rest all at once. Returns the
+    chosen indices, sorted.
+    """
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(keys, kind="stable")  # stable: BFS order inside a cell
+    sk = keys[order]
+    new = np.r_[True, sk[1:] != sk[:-1]]
+    gstart = np.flatnonzero(new)
+    gid = np.cumsum(new) - 1
+    rank = np.arange(len(sk)) - gstart[gid]
+    chosen = np.full(len(gstart), -1, dtype=np.int64)
+    for r in range(_FULL_ROUNDS):
+        pos = np.flatnonzero((rank == r) & (chosen[gid] < 0))
+        if len(pos) == 0:
+            break
+        ok = is_feasible(order[pos])
+        chosen[gid[pos[ok]]] = order[pos[ok]]
+    pos = np.flatnonzero((rank >= _FULL_ROUNDS) & (chosen[gid] < 0))
+    if len(pos):
+        pos = pos[is_feasible(order[pos])]
+        if len(pos):
+            # pos is sorted by (cell, BFS order): a cell's first is where the cell id changes.
+            firsts = pos[np.r_[True, gid[pos[1:]] != gid[pos[:-1]]]]
+            chosen[gid[firsts]] = order[firsts]
+    return np.sort(chosen[chosen >= 0])
+
+
+def enumerate_lattice(
+    sc: Scenario,
+    roots: np.ndarray,
+    t0_s: float,
+    world: Any,
+    lattice: LatticeSpec,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """BFS over the lattice; returns ``(leaves (M, T+1, 4), root_index (M,), level_sizes)``."""
+    lim, dt = sc.limits, sc.dt_s
+    acc, klev = _controls(lattice, lim)
+    C = acc.size
+    # Roots are not checked on their own: waypoint 0 is part of every prefix the world model sees.
+    prefix = np.asarray(roots, dtype=float)[:, None, :]  # (N, 1, 4)
+    root_idx = np.arange(len(roots), dtype=np.int64)
+    sizes = [len(prefix)]
+    levels = segment_steps(sc.n_steps, lattice.segments)
+    for li, steps in enumerate(levels):
+        if len(prefix) == 0:
+            break
+        n = len(prefix)
+        start = np.repeat(prefix[:, -1], C, axis=0)
+        seg = _roll_segment(start, np.tile(acc, n), np.tile(klev, n), steps, dt, lim)
+        parent = np.repeat(np.arange(n), C)
+
+        def feasible(c, prefix=prefix, seg=seg, parent=parent):
+            return _check(world, prefix, seg, parent, c, t0_s)
+
+        keep = first_feasible_per_cell(_dedup_keys(seg[:, -1], lattice), feasible)
+        prefix = np.concatenate([prefix[parent[keep]], seg[keep]], axis=1)
+        root_idx = root_idx[parent[keep]]
+        sizes.append(len(prefix))
+        if progress is not None:
+            progress(li + 1, len(levels), len(prefix))
+    if len(prefix) == 0 or prefix.shape[1] != sc.n_steps + 1:  # pruned to nothing
+        return np.zeros((0, sc.n_steps + 1, 4)), np.zeros(0, np.int64), tuple(sizes)
+    return np.ascontiguousarray(prefix), root_idx, tuple(sizes)
+
+
+# --- cache -----------------------------------------------------------------------------------
+
+
+def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
+    """Where Γ* entries live: ``cache_dir``, else ``$TRACE_FORECAST_CACHE``, else ~/.cache."""
+    if cache_dir is not None:
+        return Path(cache_dir)
+    env = os.environ.get("TRACE_FORECAST_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "trace-forecast"
+
+
+def config_hash(sc: Scenario, estimate: StateEstimate) -> str:
+    """Cache key of Γ* for this scenario spec, (rounded) estimate and lattice."""
+    st = np.asarray(estimate.state, dtype=float)[:4]
+    doc = {
+        "id": sc.id,
+        "spec": _spec_hash(sc),
+        "t_s": round(float(estimate.t_s), _ROUND),
+        "state": [round(float(c), _ROUND) + 0.0 for c in st],
+        "sigmas": [
+            round(float(estimate.position_sigma_m), _ROUND),
+            round(float(estimate.heading_sigma_rad), _ROUND),
+            round(float(estimate.speed_sigma_mps), _ROUND),
+        ],
+        "lattice": sc.spec.evaluation.lattice.model_dump(mode="json"),
+        "code": CODE_VERSION,
+    }
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def _rounded(estimate: StateEstimate) -> StateEstimate:
+    """The estimate the cache key stands for, so a hit and a miss enumerate from the same state."""
+    st = np.round(np.asarray(estimate.state, dtype=float)[:4], _ROUND)
+    return StateEstimate(
+        t_s=round(float(estimate.t_s), _ROUND),
+        state=st,
+        position_sigma_m=round(float(estimate.position_sigma_m), _ROUND),
+        heading_sigma_rad=round(float(estimate.heading_sigma_rad), _ROUND),
+        speed_sigma_mps=round(float(estimate.speed_sigma_mps), _ROUND),
+    )
+
+
+def _load(path: Path, key: str) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError):
+        return None  # missing or corrupt: recompute
+    if str(data.get("config_hash", "")) != key:
+        return None
+    return data
+
+
+def _save(path: Path, **arrays: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)  # atomic: a concurrent reader never sees a half-written file
+
+
+def ground_truth(
+    scenario: Scenario,
+    estimate: StateEstimate,
+    *,
+    cache_dir: str | os.PathLike | None = None,
+    world: Any = None,
+    use_cache: bool = True,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> GroundTruth:
+    """Γ* for one measurement update (see the module docstring for the enumeration).
+
+    Args:
+        scenario: the compiled scenario; its ``spec.evaluation`` gives ε and the lattice.
+        estimate: ŝ(t) with its sigmas; Γ* starts at ``estimate.t_s`` and spans ``n_steps`` steps
+            (the rolling horizon of docs/decisions.md).
+        cache_dir: cache folder (default ``$TRACE_FORECAST_CACHE`` or ``~/.cache/trace-forecast``).
+        world: anything with ``feasible_mask(batch, t0_s) -> (feasible (B,), first_step (B,))``;
+            default the scenario's :class:`~trace_forecast.world.model.WorldModel`. A custom world
+            is not part of the cache key, so it bypasses the cache.
+        use_cache: False to always enumerate (nothing is read or written).
+        progress: called ``(level, n_levels, surviving_nodes)`` after each BFS level.
+    """
+    t_start = time.perf_counter()
+    ev = scenario.spec.evaluation
+    est = _rounded(estimate)
+    key = config_hash(scenario, est)
+    cacheable = use_cache and world is None
+    path = cache_root(cache_dir) / "groundtruth" / f"{scenario.id}-{key}.npz"
+    if cacheable and (data := _load(path, key)) is not None:
+        return GroundTruth(
+            trajectories=data["trajectories"],
+            t0_s=float(data["t0_s"]),
+            dt_s=scenario.dt_s,
+            epsilon_m=ev.epsilon_m,
+            seconds=time.perf_counter() - t_start,
+            roots=data["roots"],
+            config_hash=key,
+            build_seconds=float(data["build_seconds"]),
+            cached=True,
+            level_sizes=tuple(int(s) for s in data["level_sizes"]),
+            root_index=data["root_index"],
+            position_offset_m=(float(data["offset"][0]), float(data["offset"][1])),
+        )
+    w = world if world is not None else default_world(scenario)
+    t_build = time.perf_counter()
+    base = initial_roots(scenario, est, ev.lattice)
+    # The estimate's position first. If noise put it where no lattice trajectory survives (e.g.
+    # the footprint half off the road), Γ* would be empty: move to the nearest position inside
+    # the observation gate that yields one, which is still a state consistent with Ω(t).
+    for off in gate_offsets(est, scenario.spec.observation.gate_sigmas):
+        roots = base + np.r_[off, 0.0, 0.0]
+        leaves, root_idx, sizes = enumerate_lattice(
+            scenario, roots, est.t_s, w, ev.lattice, progress=progress
+        )
+        if len(leaves):
+            break
+    offset = (float(off[0]), float(off[1]))
+    build = time.perf_counter() - t_build
+    if cacheable:
+        _save(
+            path,
+            trajectories=leaves,
+            roots=roots,
+            root_index=root_idx,
+            t0_s=np.float64(est.t_s),
+            build_seconds=np.float64(build),
+            level_sizes=np.asarray(sizes, dtype=np.int64),
+            config_hash=np.str_(key),
+            offset=np.asarray(offset),
+        )
+    return GroundTruth(
+        trajectories=leaves,
+        t0_s=est.t_s,
+        dt_s=scenario.dt_s,
+        epsilon_m=ev.epsilon_m,
+        seconds=time.perf_counter() - t_start,
+        roots=roots,
+        config_hash=key,
+        build_seconds=build,
+        cached=False,
+        level_sizes=sizes,
+        root_index=root_idx,
+        position_offset_m=offset,
+    )

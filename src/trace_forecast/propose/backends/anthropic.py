@@ -1,0 +1,83 @@
+"""Anthropic messages API through the ``anthropic`` SDK (retries off; ours apply).
+
+The map image is a base64 ``image`` source block; the answer format is a forced tool call whose
+input schema is the answer schema (the tool input is the answer). If the server answers 400 to
+tools (some proxies), the JSON instructions in the prompt are used and the text is parsed. The
+SDK's messages API takes no temperature here, so ``temperature`` only enters the cache key.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from ...errors import require
+from ..parse import ANSWER_SCHEMA
+from ..vlm import RawAnswer, VLMProposer
+
+TOOL_NAME = "submit_trajectories"
+
+
+class AnthropicProposer(VLMProposer):
+    """``anthropic:MODEL``; see :class:`~trace_forecast.propose.vlm.VLMProposer` for the arguments."""
+
+    provider = "anthropic"
+    default_key_env = "ANTHROPIC_API_KEY"
+
+    def _sdk(self) -> Any:
+        return require("anthropic", "vlm", "the anthropic:MODEL backend")
+
+    def _create_client(self) -> Any:
+        return self._sdk().Anthropic(
+            base_url=self.base_url,
+            api_key=self._api_key(),
+            timeout=self.timeout_s,
+            max_retries=0,
+        )
+
+    def _timeout_types(self) -> tuple[type[BaseException], ...]:
+        return (self._sdk().APITimeoutError, TimeoutError)
+
+    def _connection_types(self) -> tuple[type[BaseException], ...]:
+        return (self._sdk().APIConnectionError, ConnectionError)
+
+    def _complete(
+        self, system: str, user: str, png: bytes | None, use_schema: bool, seed: int
+    ) -> RawAnswer:
+        content: list[dict[str, Any]] = []
+        if png is not None:
+            content.append(
+                {
+                    "type": "image",
+                    "source": {"type": "base64", "media_type": "image/png", "data": self._b64(png)},
+                }
+            )
+        content.append({"type": "text", "text": user})
+        kwargs: dict[str, Any] = {
+            "model": self.model,
+            "max_tokens": self.max_output_tokens,
+            "system": system,
+            "messages": [{"role": "user", "content": content}],
+        }
+        if use_schema:
+            kwargs["tools"] = [
+                {
+                    "name": TOOL_NAME,
+                    "description": "Submit the rationale and the predicted trajectories.",
+                    "input_schema": ANSWER_SCHEMA,
+                }
+            ]
+            kwargs["tool_choice"] = {"type": "tool", "name": TOOL_NAME}
+        resp = self.client.messages.create(**kwargs)
+        texts = []
+        for block in resp.content or []:
+            if getattr(block, "type", "") == "tool_use":
+                return RawAnswer(json.dumps(block.input), *_tokens(resp))
+            if getattr(block, "type", "") == "text":
+                texts.append(block.text)
+        return RawAnswer("\n".join(texts), *_tokens(resp))
+
+
+def _tokens(resp: Any) -> tuple[int, int]:
+    u = getattr(resp, "usage", None)
+    return int(getattr(u, "input_tokens", 0) or 0), int(getattr(u, "output_tokens", 0) or 0)

@@ -1,0 +1,76 @@
+"""OpenAI-compatible chat completions (OpenAI, vLLM, Ollama, LM Studio, llama.cpp server, ...).
+
+Through the official ``openai`` SDK with its retries off (ours apply, see ``propose.retry``). The
+map image goes inline as a ``data:image/png;base64`` URL; the answer format is requested as a
+``json_schema`` response format, and plain JSON-in-text is used once the server answers 400 to it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+from urllib.parse import urlparse
+
+from ...errors import require
+from ..parse import ANSWER_SCHEMA
+from ..vlm import RawAnswer, VLMProposer
+
+
+class OpenAICompatProposer(VLMProposer):
+    """``openai:MODEL``; see :class:`~trace_forecast.propose.vlm.VLMProposer` for the arguments."""
+
+    provider = "openai"
+    default_key_env = "OPENAI_API_KEY"
+
+    def _sdk(self) -> Any:
+        return require("openai", "vlm", "the openai:MODEL backend")
+
+    def _create_client(self) -> Any:
+        return self._sdk().OpenAI(
+            base_url=self.base_url,
+            api_key=self._api_key(),
+            timeout=self.timeout_s,
+            max_retries=0,  # our own retries (propose.retry) see every attempt
+        )
+
+    def _timeout_types(self) -> tuple[type[BaseException], ...]:
+        return (self._sdk().APITimeoutError, TimeoutError)
+
+    def _connection_types(self) -> tuple[type[BaseException], ...]:
+        return (self._sdk().APIConnectionError, ConnectionError)
+
+    def _hosted(self) -> bool:
+        return self.base_url is None or urlparse(self.base_url).hostname == "api.openai.com"
+
+    def _complete(
+        self, system: str, user: str, png: bytes | None, use_schema: bool, seed: int
+    ) -> RawAnswer:
+        content: list[dict[str, Any]] = [{"type": "text", "text": user}]
+        if png is not None:
+            url = "data:image/png;base64," + self._b64(png)
+            content.append({"type": "image_url", "image_url": {"url": url}})
+        kwargs: dict[str, Any] = {
+            "model": self.model,
+            "messages": [
+                {"role": "system", "content": system},
+                {"role": "user", "content": content},
+            ],
+            "seed": seed,
+        }
+        # The hosted API wants max_completion_tokens (reasoning models reject max_tokens);
+        # self-hosted servers mostly know only max_tokens.
+        kwargs["max_completion_tokens" if self._hosted() else "max_tokens"] = self.max_output_tokens
+        if self.temperature is not None:
+            kwargs["temperature"] = self.temperature
+        if use_schema:
+            kwargs["response_format"] = {
+                "type": "json_schema",
+                "json_schema": {"name": "trajectories", "schema": ANSWER_SCHEMA, "strict": True},
+            }
+        resp = self.client.chat.completions.create(**kwargs)
+        text = resp.choices[0].message.content if resp.choices else ""
+        u = getattr(resp, "usage", None)
+        return RawAnswer(
+            text=text or "",
+            input_tokens=int(getattr(u, "prompt_tokens", 0) or 0),
+            output_tokens=int(getattr(u, "completion_tokens", 0) or 0),
+        )

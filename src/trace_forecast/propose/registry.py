@@ -1,0 +1,114 @@
+"""Proposer specs → proposers, resolved lazily: ``offline``, ``openai:MODEL``, ``anthropic:MODEL``,
+``replay:FILE``. Heavy SDKs are imported only when their backend is asked for.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from collections.abc import Callable
+from typing import Any
+
+from ..core import Proposer
+from ..errors import BackendError
+
+# prefix → "module:Class"; the part after ':' in a spec is the model (or the file for replay).
+_ENTRY_POINTS: dict[str, str] = {
+    "offline": "trace_forecast.propose.backends.offline:OfflineProposer",
+    "openai": "trace_forecast.propose.backends.openai_compat:OpenAICompatProposer",
+    "anthropic": "trace_forecast.propose.backends.anthropic:AnthropicProposer",
+    "replay": "trace_forecast.propose.transcript:ReplayProposer",
+}
+
+
+def register(prefix: str, entry_point: str) -> None:
+    """Register a backend ``prefix`` → ``"module:Class"``. Registering the same again is harmless;
+    a different entry point for a taken prefix is an error (it would silently swap backends)."""
+    old = _ENTRY_POINTS.get(prefix)
+    if old is not None and old != entry_point:
+        raise BackendError(f"proposer prefix {prefix!r} is already registered as {old}")
+    _ENTRY_POINTS[prefix] = entry_point
+
+
+def registered() -> list[str]:
+    """The registered prefixes."""
+    return sorted(_ENTRY_POINTS)
+
+
+def _load(entry_point: str) -> Callable[..., Any]:
+    module, _, attr = entry_point.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def make_proposer(
+    spec: str,
+    *,
+    base_url: str | None = None,
+    api_key_env: str | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
+    transcript: Any = None,
+    replay: str | os.PathLike[str] | None = None,
+    budget: Any = None,
+    timeout_s: float = 60,
+    max_retries: int = 4,
+    max_concurrency: int = 4,
+    client: Any = None,
+    seed: int = 0,
+    **backend_kwargs: Any,
+) -> Proposer:
+    """A proposer from a spec string.
+
+    Args:
+        spec: ``offline``, ``openai:MODEL``, ``anthropic:MODEL`` or ``replay:FILE``.
+        base_url: API root for ``openai:``/``anthropic:`` (e.g. ``http://localhost:8000/v1``).
+        api_key_env: environment variable with the key (default ``OPENAI_API_KEY`` /
+            ``ANTHROPIC_API_KEY``); keys are never taken from arguments or files.
+        cache_dir: on-disk response cache directory (default: ``$TRACE_FORECAST_VLM_CACHE``,
+            else no cache).
+        transcript: path (or :class:`~trace_forecast.propose.transcript.Transcript`) to record
+            every call to (default: ``$TRACE_FORECAST_VLM_TRANSCRIPT``, else none).
+        replay: a transcript to play back instead of calling the model (same as
+            ``replay:FILE``; then ``spec`` only names what was recorded).
+        budget: a shared :class:`~trace_forecast.propose.budget.RunBudget` or a dict of caps.
+        timeout_s, max_retries, max_concurrency, client, seed: see
+            :class:`~trace_forecast.propose.vlm.VLMProposer`.
+        backend_kwargs: passed on (e.g. ``temperature``, ``max_output_tokens``, ``image``).
+    """
+    from .budget import RunBudget
+
+    budget = RunBudget.coerce(budget)
+    # Let CLI users cache and record without new flags (see docs/vlm.md).
+    cache_dir = cache_dir or os.environ.get("TRACE_FORECAST_VLM_CACHE") or None
+    transcript = transcript or os.environ.get("TRACE_FORECAST_VLM_TRANSCRIPT") or None
+    prefix, _, arg = spec.partition(":")
+    if replay is not None:
+        prefix, arg = "replay", str(replay)
+    if prefix not in _ENTRY_POINTS:
+        raise BackendError(
+            f"unknown proposer {spec!r}; use one of: offline, openai:MODEL, anthropic:MODEL, "
+            "replay:FILE"
+        )
+    cls = _load(_ENTRY_POINTS[prefix])
+    if prefix == "offline":
+        return cls(seed=seed, **backend_kwargs)
+    if not arg:
+        what = "a transcript file" if prefix == "replay" else "a model name"
+        raise BackendError(
+            f"proposer spec {spec!r} needs {what}: {prefix}:{what.split()[-1].upper()}"
+        )
+    if prefix == "replay":
+        return cls(arg, budget=budget, seed=seed)
+    return cls(
+        arg,
+        base_url=base_url,
+        api_key_env=api_key_env,
+        cache_dir=cache_dir,
+        transcript=transcript,
+        budget=budget,
+        timeout_s=timeout_s,
+        max_retries=max_retries,
+        max_concurrency=max_concurrency,
+        client=client,
+        seed=seed,
+        **backend_kwargs,
+    )

@@ -1,0 +1,56 @@
+"""Strategy names → classes; :func:`make_strategy` builds one over shared slots."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import Strategy
+
+METHODS: tuple[str, ...] = ("cot", "giot", "tot", "trace", "cv", "ctrv", "uniform")
+GENERATOR_METHODS = frozenset({"cot", "giot", "tot", "trace", "trace-nocritic"})
+
+
+def make_strategy(
+    name: str, *, world: Any, proposer: Any | None = None, critic: Any | None = None, **kw: Any
+) -> Strategy:
+    """Build a strategy by name.
+
+    Args:
+        name: one of :data:`METHODS` or ``trace-nocritic``.
+        world: the world model (``check(batch, t0_s, observations=None) -> Verdict``).
+        proposer: the generator (needed by cot, giot, tot, trace).
+        critic: the counterfactual critic (trace only; required there, see ``trace-nocritic``).
+        **kw: strategy options (e.g. ``depth``, ``k`` for tot/trace).
+    """
+    from .cot import CoT
+    from .ctrv import CTRV
+    from .cv import ConstantVelocity
+    from .giot import GIoT
+    from .tot import ToT
+    from .trace import TRACE
+    from .uniform import UniformSampler
+
+    if name in GENERATOR_METHODS and proposer is None:
+        raise ValueError(f"method {name!r} needs a proposer (e.g. make_proposer('offline'))")
+    if name == "trace":
+        if critic is None:
+            raise ValueError(
+                "method 'trace' needs the critic (trace_forecast.critic.load_critic()); "
+                "use 'trace-nocritic' to run the ablation explicitly"
+            )
+        return TRACE(world, proposer, critic, **kw)
+    if name == "trace-nocritic":
+        return TRACE(world, proposer, None, **kw)
+    table = {
+        "cot": CoT,
+        "giot": GIoT,
+        "tot": ToT,
+        "cv": ConstantVelocity,
+        "ctrv": CTRV,
+        "uniform": UniformSampler,
+    }
+    if name not in table:
+        raise ValueError(
+            f"unknown method {name!r}; choose one of {', '.join(METHODS)}, trace-nocritic"
+        )
+    return table[name](world, proposer, **kw)

@@ -1,0 +1,268 @@
+"""Compile a scenario's map into flat arrays the numba kernels read (done once per WorldModel).
+
+Geometry layers become convex parts:
+
+* obstacles and restricted zones: each polygon as one part if it is convex and has no holes, else its
+  constrained Delaunay triangles (exact: the triangles reuse the polygon's own vertices);
+* the navigable region: the complement ``box \\ navigable`` of a box around the map (expanded by twice
+  the footprint circumradius plus 1 m), triangulated the same way. A footprint is on the map iff it
+  touches none of these parts and its centre is inside the box (the box edge strip is complement, so a
+  footprint poking out of the box always touches a part).
+
+A uniform grid over the box lists, for every cell, the parts that intersect the cell grown by the
+footprint circumradius (found exactly with an STRtree, so the list is small). A footprint centred in
+a cell lies within its circumradius of the centre, so it can only touch parts the cell lists. Cells
+covered by a layer are flagged "full": any footprint centred there touches that layer.
+
+Lanes become segment arrays with their own grid (a segment is listed in the cells its half-width
+capsule can reach), used for the point-in-lane tests of the road and channel rules.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+
+from ..scenario.scenario import Lane, Scenario
+
+# Layer indices; the kernels set map.* reason bits from them.
+LAYER_OFFROAD, LAYER_COLLISION, LAYER_RESTRICTED = 0, 1, 2
+_MAX_CELLS = 250_000  # keeps compile time and memory small (about 0.1-0.3 s per map)
+
+
+@dataclass(frozen=True)
+class MapArrays:
+    """Convex parts, their edge normals and the cell lists (see module docstring).
+
+    Units: metres. ``box`` is (xmin, ymin, xmax, ymax) of the region the grid and the navigable
+    complement cover; ``cell_m`` the cell side; ``nx, ny`` the cell counts.
+    """
+
+    box: np.ndarray  # (4,) [m]
+    cell_m: float
+    nx: int
+    ny: int
+    part_layer: np.ndarray  # (P,) int64
+    part_vstart: np.ndarray  # (P+1,) int64 into verts
+    part_circle: np.ndarray  # (P, 3) bounding circle x, y, r [m]
+    verts: np.ndarray  # (V, 2) CCW vertices of each part [m]
+    normals: np.ndarray  # (V, 2) outward unit normal of edge v_i -> v_{i+1}
+    emin: np.ndarray  # (V,) min over the part's vertices of v . n_i [m]
+    emax: np.ndarray  # (V,) max over the part's vertices of v . n_i [m]
+    cell_start: np.ndarray  # (nx*ny+1,) int64 CSR into cell_items
+    cell_items: np.ndarray  # (N,) int64 part indices
+    cell_full: np.ndarray  # (nx*ny,) int64 bitmask of layers covering the whole cell
+
+
+@dataclass(frozen=True)
+class LaneArrays:
+    """Lane centre-line segments and their cell lists (same grid as :class:`MapArrays`)."""
+
+    seg_a: np.ndarray  # (S, 2) [m]
+    seg_b: np.ndarray  # (S, 2) [m]
+    seg_lane: np.ndarray  # (S,) int64
+    seg_flags: np.ndarray  # (S,) int64: bit 0 first segment of its lane, bit 1 last
+    lane_halfw: np.ndarray  # (L,) half width [m]
+    lane_dir: np.ndarray  # (L,) int64: +1 forward, -1 backward, 0 both
+    lane_channel: np.ndarray  # (L,) int64: 1 for kind == channel
+    lane_speed: np.ndarray  # (L,) speed limit [m/s], inf if none
+    cell_start: np.ndarray
+    cell_items: np.ndarray
+
+
+def _polys(geom) -> list[Polygon]:
+    if geom is None or geom.is_empty:
+        return []
+    if isinstance(geom, Polygon):
+        return [geom]
+    if isinstance(geom, MultiPolygon):
+        return list(geom.geoms)
+    return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon) and not g.is_empty]
+
+
+def convex_parts(poly: Polygon) -> list[np.ndarray]:
+    """A polygon as convex CCW vertex rings ``(n, 2)`` (no closing vertex) whose union is it."""
+    if poly.is_empty or poly.area <= 0:
+        return []
+    if not poly.interiors and abs(poly.convex_hull.area - poly.area) <= 1e-12 * max(poly.area, 1.0):
+        rings = [shapely.orient_polygons(poly, exterior_cw=False)]
+    else:
+        tri = shapely.constrained_delaunay_triangles(poly)
+        rings = [shapely.orient_polygons(t, exterior_cw=False) for t in tri.geoms if t.area > 0]
+    out = []
+    for r in rings:
+        v = np.asarray(r.exterior.coords)[:-1]
+        keep = np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1) > 1e-12  # drop repeated points
+        v = v[keep]
+        if len(v) >= 3:
+            out.append(v)
+    return out
+
+
+def _part_cells(ring, normals, emax, box, cell, nx, ny, grow) -> tuple[np.ndarray, np.ndarray]:
+    """Cells (index ``iy * nx + ix``, as in the kernels) a convex part can touch from a footprint
+    centred in them, and cells the part covers entirely.
+
+    Candidates: the cell grown by ``grow`` on every side is not separated from the part along the
+    part's edge normals nor along x / y (a separating-axis test, so a superset of the exact list).
+    Covered: all four cell corners inside the part, with a little slack against rounding."""
+    lo = np.floor((ring.min(axis=0) - grow - box[:2]) / cell).astype(int)
+    hi = np.floor((ring.max(axis=0) + grow - box[:2]) / cell).astype(int)
+    ix0, iy0 = max(lo[0], 0), max(lo[1], 0)
+    ix1, iy1 = min(hi[0], nx - 1), min(hi[1], ny - 1)
+    if ix0 > ix1 or iy0 > iy1:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    gx, gy = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1))
+    gx, gy = gx.ravel(), gy.ravel()
+    half = 0.5 * cell
+    cx = box[0] + (gx + 0.5) * cell
+    cy = box[1] + (gy + 0.5) * cell
+    proj = cx[:, None] * normals[:, 0] + cy[:, None] * normals[:, 1]  # (cells, edges)
+    extent = half * (np.abs(normals[:, 0]) + np.abs(normals[:, 1]))
+    cand = (proj - extent - grow <= emax).all(axis=1)
+    slack = 1e-9 * (1.0 + np.abs(emax))
+    inside = (proj + extent <= emax - slack).all(axis=1)
+    idx = (gy * nx + gx).astype(np.int64)
+    return idx[cand], idx[inside]
+
+
+def _csr(n_cells: int, cells: np.ndarray, items: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    order = np.lexsort((items, cells))
+    cells, items = cells[order], items[order]
+    start = np.zeros(n_cells + 1, dtype=np.int64)
+    np.add.at(start, cells + 1, 1)
+    return np.cumsum(start), items.astype(np.int64)
+
+
+def compile_map(sc: Scenario, margin_m: float, cell_m: float | None = None) -> MapArrays:
+    """Compile the geometry layers of ``sc`` (see module docstring). ``margin_m`` grows the cells'
+    reach so the lists stay complete under the kernels' conservative margin."""
+    length, width = sc.footprint
+    radius = 0.5 * math.hypot(length, width)  # footprint circumradius [m]
+    nav = sc.navigable
+    xmin, ymin, xmax, ymax = sc.bounds
+    if not nav.is_empty:
+        b = nav.bounds
+        xmin, ymin, xmax, ymax = min(xmin, b[0]), min(ymin, b[1]), max(xmax, b[2]), max(ymax, b[3])
+    pad = 2 * radius + 1.0
+    box = np.array([xmin - pad, ymin - pad, xmax + pad, ymax + pad])
+    w, h = box[2] - box[0], box[3] - box[1]
+    if cell_m is None:
+        cell_m = max(radius, math.sqrt(w * h / _MAX_CELLS))
+    nx, ny = math.ceil(w / cell_m), math.ceil(h / cell_m)
+
+    layers = [
+        (LAYER_OFFROAD, _polys(shapely.box(*box).difference(nav))),
+        (LAYER_COLLISION, list(sc.obstacles)),
+        (LAYER_RESTRICTED, list(sc.restricted)),
+    ]
+    rings, ring_layer = [], []
+    for layer, polys in layers:
+        for p in polys:
+            for r in convex_parts(p):
+                rings.append(r)
+                ring_layer.append(layer)
+    n_parts = len(rings)
+    sizes = np.array([len(r) for r in rings], dtype=np.int64)
+    vstart = np.r_[0, np.cumsum(sizes)].astype(np.int64)
+    verts = np.concatenate(rings) if rings else np.zeros((0, 2))
+    normals = np.zeros_like(verts)
+    emin = np.zeros(len(verts))
+    emax = np.zeros(len(verts))
+    circle = np.zeros((n_parts, 3))
+    for i, r in enumerate(rings):
+        e = np.roll(r, -1, axis=0) - r
+        n = np.c_[e[:, 1], -e[:, 0]] / np.linalg.norm(e, axis=1)[:, None]
+        proj = r @ n.T  # (n_vertices, n_edges)
+        sl = slice(vstart[i], vstart[i + 1])
+        normals[sl], emin[sl], emax[sl] = n, proj.min(axis=0), proj.max(axis=0)
+        c = 0.5 * (r.min(axis=0) + r.max(axis=0))
+        circle[i] = (c[0], c[1], np.linalg.norm(r - c, axis=1).max())
+
+    n_cells = nx * ny
+    grow = radius + 10 * margin_m + 1e-9 * max(w, h)
+    cells_l, items_l = [], []
+    full = np.zeros(n_cells, dtype=np.int64)
+    for i, r in enumerate(rings):
+        sl = slice(vstart[i], vstart[i + 1])
+        cand, inside = _part_cells(r, normals[sl], emax[sl], box, cell_m, nx, ny, grow)
+        cells_l.append(cand)
+        items_l.append(np.full(len(cand), i, dtype=np.int64))
+        full[inside] |= 1 << ring_layer[i]
+    cells = np.concatenate(cells_l) if cells_l else np.zeros(0, dtype=np.int64)
+    items = np.concatenate(items_l) if items_l else np.zeros(0, dtype=np.int64)
+    start, cell_items = _csr(n_cells, cells, items)
+    return MapArrays(
+        box=box,
+        cell_m=float(cell_m),
+        nx=nx,
+        ny=ny,
+        part_layer=np.asarray(ring_layer, dtype=np.int64),
+        part_vstart=vstart,
+        part_circle=circle,
+        verts=verts,
+        normals=normals,
+        emin=emin,
+        emax=emax,
+        cell_start=start,
+        cell_items=cell_items,
+        cell_full=full,
+    )
+
+
+def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
+    """Lane segments and, per cell of ``grid``, the segments whose capsule reaches that cell."""
+    a, b, lane_of, flags = [], [], [], []
+    halfw, direction, channel, speed = [], [], [], []
+    for li, lane in enumerate(lanes):
+        pts = lane.centerline
+        seg = np.flatnonzero(np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-12)
+        for j, si in enumerate(seg):
+            a.append(pts[si])
+            b.append(pts[si + 1])
+            lane_of.append(li)
+            flags.append((1 if j == 0 else 0) | (2 if j == len(seg) - 1 else 0))
+        halfw.append(0.5 * lane.width_m)
+        direction.append({"forward": 1, "backward": -1}.get(lane.direction, 0))
+        channel.append(1 if lane.kind == "channel" else 0)
+        speed.append(lane.speed_limit_mps if lane.speed_limit_mps else np.inf)
+    seg_a = np.asarray(a, dtype=float).reshape(-1, 2)
+    seg_b = np.asarray(b, dtype=float).reshape(-1, 2)
+    seg_lane = np.asarray(lane_of, dtype=np.int64)
+    hw = np.asarray(halfw, dtype=float)
+    cells_l, items_l = [], []
+    cell = grid.cell_m
+    for s in range(len(seg_a)):
+        r = hw[seg_lane[s]] + 1e-9
+        lo = np.minimum(seg_a[s], seg_b[s]) - r
+        hi = np.maximum(seg_a[s], seg_b[s]) + r
+        ix0, iy0 = np.floor((lo - grid.box[:2]) / cell).astype(int)
+        ix1, iy1 = np.floor((hi - grid.box[:2]) / cell).astype(int)
+        ix0, ix1 = max(ix0, 0), min(ix1, grid.nx - 1)
+        iy0, iy1 = max(iy0, 0), min(iy1, grid.ny - 1)
+        if ix0 > ix1 or iy0 > iy1:
+            continue
+        gx, gy = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1))
+        cs = (gy * grid.nx + gx).ravel()
+        cells_l.append(cs)
+        items_l.append(np.full(len(cs), s))
+    cells = np.concatenate(cells_l) if cells_l else np.zeros(0, dtype=np.int64)
+    items = np.concatenate(items_l) if items_l else np.zeros(0, dtype=np.int64)
+    start, cell_items = _csr(grid.nx * grid.ny, cells.astype(np.int64), items.astype(np.int64))
+    return LaneArrays(
+        seg_a=seg_a,
+        seg_b=seg_b,
+        seg_lane=seg_lane,
+        seg_flags=np.asarray(flags, dtype=np.int64),
+        lane_halfw=hw,
+        lane_dir=np.asarray(direction, dtype=np.int64),
+        lane_channel=np.asarray(channel, dtype=np.int64),
+        lane_speed=np.asarray(speed, dtype=float),
+        cell_start=start,
+        cell_items=cell_items,
+    )

@@ -1,0 +1,126 @@
+"""The critic network, its training loop (loss goes down, resume is exact) and its CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from trace_forecast.critic.config import CriticConfig  # noqa: E402
+from trace_forecast.critic.data import variant_data  # noqa: E402
+from trace_forecast.critic.inference import CounterfactualCritic, load_critic  # noqa: E402
+from trace_forecast.critic.toy import toy_marine_spec, toy_road_spec, toy_scenario  # noqa: E402
+from trace_forecast.critic.train import batch_loss, train_critic  # noqa: E402
+
+TINY = CriticConfig(k_heads=4, d_model=16, n_heads=2, n_layers=1, raster_px=8, patch_px=4)
+TOYS = {"m": toy_marine_spec(), "r": toy_road_spec()}
+
+
+def test_counterfactual_shapes_start_and_kinematics():
+    torch.manual_seed(0)
+    sc = toy_scenario("marine")
+    vd = variant_data(sc, "m", np.random.default_rng(0), n_eps=1, per_start=4)
+    c = CounterfactualCritic(TINY)
+    p = vd.parents[:6]
+    for T in (sc.n_steps + 1, 11):  # full hypotheses and partial tree nodes
+        cf = c.counterfactuals(sc, p[:, :T], 0.0, ())
+        assert cf.shape == (6, TINY.k_heads, T, 4)
+        np.testing.assert_array_equal(cf[:, :, 0], np.repeat(p[:, None, 0], TINY.k_heads, 1))
+        np.testing.assert_array_equal(cf, c.counterfactuals(sc, p[:, :T], 0.0, ()))  # deterministic
+    lim = sc.limits
+    assert (cf[..., 3] <= lim.max_speed_mps + 1e-9).all() and (
+        cf[..., 3] >= lim.min_speed_mps - 1e-9
+    ).all()
+    assert c.counterfactuals(sc, p[:0], 0.0).shape == (0, TINY.k_heads, sc.n_steps + 1, 4)
+
+
+def test_counterfactuals_pass_the_exact_kinematic_check():
+    wm = pytest.importorskip("trace_forecast.world.model")
+    sc = toy_scenario("road")
+    vd = variant_data(sc, "r", np.random.default_rng(1), n_eps=1, per_start=4)
+    cf = CounterfactualCritic(TINY).counterfactuals(sc, vd.parents[:8], 0.0)
+    v = wm.WorldModel(sc).check(cf.reshape(-1, *cf.shape[2:]), t0_s=0.0)
+    assert not any(r.startswith("kin.") for rs in v.reasons for r in rs)
+
+
+def test_too_long_or_non_finite_parents_are_refused():
+    from trace_forecast.errors import TrajectoryError
+
+    sc = toy_scenario("marine")
+    c = CounterfactualCritic(TINY)
+    with pytest.raises(TrajectoryError, match="up to 31 waypoints"):
+        c.counterfactuals(sc, np.zeros((1, 40, 4)), 0.0)
+    bad = np.zeros((1, 5, 4))
+    bad[0, 2, 0] = np.nan
+    with pytest.raises(TrajectoryError, match="non-finite"):
+        c.counterfactuals(sc, bad, 0.0)
+
+
+def test_loss_decreases_on_a_fixed_batch():
+    torch.manual_seed(0)
+    sc = toy_scenario("marine")
+    vd = variant_data(sc, "m", np.random.default_rng(2), n_eps=1, per_start=4)
+    c = CounterfactualCritic(TINY)
+    c.net.train()
+    opt = torch.optim.Adam(c.net.parameters(), lr=3e-3)
+    idx = np.arange(min(16, len(vd.parents)))
+    losses = []
+    for _ in range(40):
+        opt.zero_grad()
+        loss, _parts = batch_loss(c, vd, idx, sc.n_steps + 1)
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 0.05, losses
+
+
+def test_resume_continues_exactly(tmp_path):
+    kw = {
+        "cfg": TINY,
+        "specs": TOYS,
+        "batch_per_family": 4,
+        "n_variants": 1,
+        "ckpt_every": 2,
+        "progress": False,
+        "seed": 3,
+    }
+    full = train_critic(steps=4, out_dir=tmp_path / "a", **kw)
+    part = train_critic(steps=4, out_dir=tmp_path / "b", stop_after=2, **kw)
+    assert part["interrupted"] and not (tmp_path / "b" / "critic.pt").exists()
+    done = train_critic(steps=4, out_dir=tmp_path / "b", resume=True, **kw)
+    np.testing.assert_allclose(np.array(done["history"]), np.array(full["history"]), rtol=1e-5)
+    a, b = load_critic(tmp_path / "a"), load_critic(tmp_path / "b")
+    for (ka, va), (kb, vb) in zip(
+        a.net.state_dict().items(), b.net.state_dict().items(), strict=True
+    ):
+        assert ka == kb and torch.allclose(va, vb, atol=1e-6)
+    meta = json.loads((tmp_path / "a" / "critic.json").read_text())
+    assert meta["training"]["steps"] == 4 and len(meta["weights_sha256"]) == 64
+
+
+def test_cli_train_and_eval(tmp_path):
+    pytest.importorskip("trace_forecast.world.model")
+    pytest.importorskip("trace_forecast.evaluate.groundtruth")
+    from typer.testing import CliRunner
+
+    from trace_forecast.cli.main import app
+
+    out = tmp_path / "ck"
+    r = CliRunner().invoke(
+        app, ["critic", "train", "--steps", "2", "--variants", "1", "--out", str(out), "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output.strip().splitlines()[-1])["steps"] == 2
+    r = CliRunner().invoke(
+        app,
+        ["critic", "eval", "--episodes", "1", "--tasks", "T4", "--checkpoint", str(out), "--json"],
+    )
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output)
+    (task,) = res
+    for key in ("accept_rate", "novel_coverage_per_sample", "baseline_novel_coverage_per_sample"):
+        assert 0.0 <= res[task][key] < 1e6
+    assert 0.0 <= res[task]["accept_rate"] <= 1.0

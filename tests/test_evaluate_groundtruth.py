@@ -1,0 +1,173 @@
+"""Γ*: the lattice kernel is the kinematic model, members are feasible and start at a root,
+the per-cell selection equals check-all-then-dedup, the cache returns identical arrays."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from trace_forecast import make_scenario
+from trace_forecast.core import StateEstimate
+from trace_forecast.evaluate.groundtruth import (
+    _dedup_keys,
+    _roll_segment,
+    default_world,
+    first_feasible_per_cell,
+    gate_offsets,
+    ground_truth,
+    initial_roots,
+    segment_steps,
+)
+from trace_forecast.sim.episode import make_episode
+from trace_forecast.sim.kinematics import arc_step
+
+
+@pytest.fixture(scope="module")
+def t4():
+    sc = make_scenario("T4")
+    return sc, make_episode(sc, 0).estimate(1)
+
+
+@pytest.fixture(scope="module")
+def t4_gt(t4):
+    sc, est = t4
+    return ground_truth(sc, est, use_cache=False)
+
+
+def test_lattice_kernel_is_the_kinematic_model():
+    # Each step of the numba kernel equals arc_step with curvature = level x the tightest legal
+    # curvature at that step's mean speed (docs/protocol.md).
+    sc = make_scenario("T4")
+    lim = sc.limits
+    rng = np.random.default_rng(0)
+    n = 500
+    start = np.c_[
+        rng.uniform(-50, 50, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(0, 15, n)
+    ]
+    acc = rng.choice([-3.0, 0.0, 3.0], n)
+    lev = rng.choice([-1.0, -0.5, 0.0, 0.5, 1.0], n)
+    out = _roll_segment(start, acc, lev, 6, sc.dt_s, lim)
+    prev = start
+    for k in range(6):
+        vmean = np.maximum(0.5 * (prev[:, 3] + out[:, k, 3]), 1e-9)
+        kap = lev * np.minimum(lim.max_curvature_1pm, lim.max_yaw_rate_radps / vmean)
+        want = arc_step(prev, acc, kap, sc.dt_s, lim)
+        np.testing.assert_allclose(out[:, k], want, atol=1e-12, rtol=0)
+        prev = out[:, k]
+    # Speeds stay in the limits, and a full-level turn at 10 m/s yaws at the 0.6 rad/s limit.
+    assert out[..., 3].min() >= lim.min_speed_mps and out[..., 3].max() <= lim.max_speed_mps
+    one = _roll_segment(np.array([[0.0, 0.0, 0.0, 10.0]]), np.zeros(1), np.ones(1), 4, 0.25, lim)
+    assert one[0, -1, 2] == pytest.approx(0.6 * 1.0)
+
+
+def test_segments_split_the_horizon():
+    assert segment_steps(30, 5) == [6] * 5
+    assert segment_steps(30, 4) == [8, 8, 7, 7]
+    assert sum(segment_steps(31, 7)) == 31
+
+
+def test_roots_span_the_estimate_uncertainty_clipped_to_limits(t4):
+    sc, est = t4
+    lat = sc.spec.evaluation.lattice
+    r = initial_roots(sc, est, lat)
+    assert len(r) == lat.heading_samples * lat.speed_samples
+    np.testing.assert_allclose(r[:, :2], np.broadcast_to(est.state[:2], (len(r), 2)))
+    assert r[:, 2].min() == pytest.approx(est.state[2] - est.heading_sigma_rad)
+    assert r[:, 3].max() == pytest.approx(est.state[3] + est.speed_sigma_mps)
+    fast = dataclasses.replace(est, state=np.r_[est.state[:3], sc.limits.max_speed_mps])
+    assert initial_roots(sc, fast, lat)[:, 3].max() == sc.limits.max_speed_mps
+
+
+def test_first_feasible_per_cell_equals_check_all_then_dedup():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        n = int(rng.integers(1, 400))
+        keys = rng.integers(0, 30, n)
+        feas = rng.random(n) < rng.uniform(0.05, 0.9)
+        calls = []
+
+        def is_feasible(idx, feas=feas, calls=calls):
+            calls.append(len(idx))
+            return feas[idx]
+
+        got = first_feasible_per_cell(keys, is_feasible)
+        ok = np.flatnonzero(feas)
+        want = np.sort([ok[keys[ok] == k][0] for k in np.unique(keys[ok])]).astype(int)
+        np.testing.assert_array_equal(got, want)
+        assert sum(calls) <= n  # never checks a candidate twice
+
+
+def test_members_are_feasible_full_length_and_start_at_a_root(t4, t4_gt):
+    sc, est = t4
+    g = t4_gt
+    assert len(g) > 500  # rich at the calibrated lattice (docs/protocol.md)
+    assert g.trajectories.shape[1:] == (sc.n_steps + 1, 4)
+    assert g.t0_s == pytest.approx(est.t_s) and g.epsilon_m == sc.spec.evaluation.epsilon_m
+    v = default_world(sc).check(g.trajectories, g.t0_s)
+    assert v.feasible.all()
+    np.testing.assert_array_equal(g.trajectories[:, 0], g.roots[g.root_index])
+    assert g.position_offset_m == (0.0, 0.0)
+    # Deduplicated: no two members end in the same (x, y, heading, speed) cell.
+    keys = _dedup_keys(g.trajectories[:, -1], sc.spec.evaluation.lattice)
+    assert len(np.unique(keys)) == len(keys)
+    assert g.level_sizes[-1] == len(g)
+
+
+def test_deterministic_and_cache_hit_identical(t4, t4_gt, tmp_path):
+    sc, est = t4
+    again = ground_truth(sc, est, use_cache=False)
+    np.testing.assert_array_equal(again.trajectories, t4_gt.trajectories)
+    cold = ground_truth(sc, est, cache_dir=tmp_path)
+    hot = ground_truth(sc, est, cache_dir=tmp_path)
+    assert not cold.cached and hot.cached and hot.config_hash == cold.config_hash
+    np.testing.assert_array_equal(hot.trajectories, cold.trajectories)
+    np.testing.assert_array_equal(hot.roots, cold.roots)
+    assert hot.build_seconds == cold.build_seconds and hot.level_sizes == cold.level_sizes
+    # A different estimate is a different entry.
+    moved = dataclasses.replace(est, state=est.state + np.r_[0.5, 0.0, 0.0, 0.0])
+    assert ground_truth(sc, moved, cache_dir=tmp_path).config_hash != cold.config_hash
+    # A corrupt entry is recomputed, not trusted.
+    (f,) = [p for p in (tmp_path / "groundtruth").iterdir() if cold.config_hash in p.name]
+    f.write_bytes(b"garbage")
+    again = ground_truth(sc, est, cache_dir=tmp_path)
+    assert not again.cached
+    np.testing.assert_array_equal(again.trajectories, cold.trajectories)
+
+
+def test_offroad_estimate_moves_to_the_nearest_consistent_position():
+    # T4's southern edge of the paved shoulder is y = -6 m; a 1.8 m wide car centred at
+    # y = -5.4 pokes 0.3 m off the road, so nothing from there is feasible. Γ* then starts from
+    # the nearest position inside the 3-sigma observation gate that works.
+    sc = make_scenario("T4")
+    est = StateEstimate(
+        t_s=2.0,
+        state=np.array([60.0, -5.4, 0.0, 10.0]),
+        position_sigma_m=0.3,
+        heading_sigma_rad=0.02,
+        speed_sigma_mps=0.3,
+    )
+    g = ground_truth(sc, est, use_cache=False)
+    dx, dy = g.position_offset_m
+    assert len(g) > 0 and dy > 0.29
+    assert np.hypot(dx, dy) <= sc.spec.observation.gate_sigmas * 0.3 + 1e-9
+    assert default_world(sc).check(g.trajectories, g.t0_s).feasible.all()
+    off = gate_offsets(est, 3.0)
+    assert tuple(off[0]) == (0.0, 0.0) and np.all(np.diff(np.hypot(*off.T)) >= -1e-12)
+
+
+def test_custom_world_prunes_and_bypasses_the_cache(t4, tmp_path):
+    sc, est = t4
+
+    class Corridor:  # F = "stay in -2 m <= y <= 0 m" (no map, no rules)
+        def feasible_mask(self, batch, t0_s):
+            bad = (batch[..., 1] < -2.0) | (batch[..., 1] > 0.0)
+            first = np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
+            return first < 0, first
+
+    est_n = dataclasses.replace(est, state=np.r_[est.state[0], -1.0, est.state[2:]])
+    g = ground_truth(sc, est_n, world=Corridor(), cache_dir=tmp_path)
+    y = g.trajectories[..., 1]
+    assert len(g) > 0 and (y >= -2.0).all() and (y <= 0.0).all()
+    assert not (tmp_path / "groundtruth").exists()

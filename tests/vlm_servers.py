@@ -1,0 +1,264 @@
+"""Local fake VLM servers for the propose tests: real HTTP on 127.0.0.1 in a thread.
+
+The openai 3.x SDK sends through its own HTTP stack, so request mocking libraries cannot intercept
+it; these servers speak just enough of ``POST /v1/chat/completions`` (OpenAI) and
+``POST /v1/messages`` (Anthropic) for the SDKs, answer from a script, and record every request
+(path, headers, JSON body) so tests can assert what was sent.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+import numpy as np
+import pytest
+
+from trace_forecast.core import (
+    FeedbackExample,
+    FeedbackMemory,
+    Observation,
+    ProposalRequest,
+    StateEstimate,
+)
+from trace_forecast.scenario.registry import make_scenario
+
+FAKE_KEY = "sk-test-FAKEKEY-0123456789-do-not-leak"
+
+
+@dataclass
+class Reply:
+    """One scripted answer: HTTP status, JSON body (or raw text), headers, delay before it [s]."""
+
+    status: int = 200
+    body: Any = None
+    headers: dict[str, str] = field(default_factory=dict)
+    delay_s: float = 0.0
+
+
+@dataclass
+class Recorded:
+    path: str
+    headers: dict[str, str]
+    body: dict[str, Any]
+
+
+def openai_body(text: str, prompt_tokens: int = 120, completion_tokens: int = 60) -> dict:
+    return {
+        "id": "chatcmpl-test",
+        "object": "chat.completion",
+        "created": 0,
+        "model": "fake-model",
+        "choices": [
+            {
+                "index": 0,
+                "message": {"role": "assistant", "content": text},
+                "finish_reason": "stop",
+            }
+        ],
+        "usage": {
+            "prompt_tokens": prompt_tokens,
+            "completion_tokens": completion_tokens,
+            "total_tokens": prompt_tokens + completion_tokens,
+        },
+    }
+
+
+def anthropic_body(
+    text: str | None = None, tool_input: dict | None = None, input_tokens: int = 120
+) -> dict:
+    content: list[dict] = []
+    if text is not None:
+        content.append({"type": "text", "text": text})
+    if tool_input is not None:
+        content.append(
+            {
+                "type": "tool_use",
+                "id": "toolu_1",
+                "name": "submit_trajectories",
+                "input": tool_input,
+            }
+        )
+    return {
+        "id": "msg_test",
+        "type": "message",
+        "role": "assistant",
+        "model": "fake-claude",
+        "content": content,
+        "stop_reason": "tool_use" if tool_input is not None else "end_turn",
+        "stop_sequence": None,
+        "usage": {"input_tokens": input_tokens, "output_tokens": 60},
+    }
+
+
+class FakeVLMServer:
+    """A scripted server; ``script`` replies are used in order, then ``default`` (if set)."""
+
+    def __init__(self) -> None:
+        self.script: list[Reply] = []
+        self.default: Callable[[Recorded], Reply] | None = None
+        self.requests: list[Recorded] = []
+        self.in_flight = 0
+        self.max_in_flight = 0  # most requests being answered at once
+        self._lock = threading.Lock()
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: Any) -> None:  # keep test output clean
+                pass
+
+            def do_POST(self) -> None:
+                n = int(self.headers.get("content-length", 0))
+                raw = self.rfile.read(n)
+                try:
+                    body = json.loads(raw)
+                except ValueError:
+                    body = {}
+                rec = Recorded(self.path, {k.lower(): v for k, v in self.headers.items()}, body)
+                with server._lock:
+                    server.requests.append(rec)
+                    reply = server.script.pop(0) if server.script else None
+                    server.in_flight += 1
+                    server.max_in_flight = max(server.max_in_flight, server.in_flight)
+                if reply is None:
+                    reply = server.default(rec) if server.default else Reply(500, {"error": "none"})
+                if reply.delay_s:
+                    time.sleep(reply.delay_s)
+                with server._lock:
+                    server.in_flight -= 1
+                payload = (
+                    reply.body.encode()
+                    if isinstance(reply.body, str)
+                    else json.dumps(reply.body).encode()
+                )
+                try:
+                    self.send_response(reply.status)
+                    self.send_header("content-type", "application/json")
+                    self.send_header("content-length", str(len(payload)))
+                    for k, v in reply.headers.items():
+                        self.send_header(k, v)
+                    self.end_headers()
+                    self.wfile.write(payload)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass  # the client timed out and went away
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(
+            target=self.httpd.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True
+        )
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    @property
+    def anthropic_base_url(self) -> str:
+        # The anthropic SDK appends /v1/messages itself.
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}"
+
+    def start(self) -> FakeVLMServer:
+        self.thread.start()
+        return self
+
+    def stop(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+@pytest.fixture
+def vlm_server():
+    s = FakeVLMServer().start()
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+@pytest.fixture
+def fake_key(monkeypatch):
+    """A recognisable fake key in both providers' variables (and a custom one)."""
+    for var in ("OPENAI_API_KEY", "ANTHROPIC_API_KEY", "MY_VLM_KEY"):
+        monkeypatch.setenv(var, FAKE_KEY)
+    return FAKE_KEY
+
+
+# --- requests ---------------------------------------------------------------------------------
+
+
+def make_request(
+    *,
+    k: int = 3,
+    horizon_steps: int = 30,
+    strategy: str = "tot",
+    memory: FeedbackMemory | None = None,
+    round_index: int = 0,
+    seed: int = 0,
+    node: np.ndarray | None = None,
+) -> ProposalRequest:
+    """A T3 request from a hand-made estimate: target at (262, 155) m heading west at 0.9 m/s."""
+    sc = make_scenario("T3")
+    state = np.array([262.0, 155.0, math.pi, 0.9])
+    est = StateEstimate(
+        t_s=10.0, state=state, position_sigma_m=1.5, heading_sigma_rad=0.1, speed_sigma_mps=0.05
+    )
+    obs = (
+        Observation(t_s=4.0, xy=(267.4, 155.2), sigma_m=1.5),
+        Observation(t_s=10.0, xy=(262.0, 155.0), sigma_m=1.5),
+    )
+    return ProposalRequest(
+        scenario=sc,
+        estimate=est,
+        observer_state=sc.observer.states(10.0),
+        observations=obs,
+        node=state[None] if node is None else node,
+        t0_s=10.0,
+        k=k,
+        horizon_steps=horizon_steps,
+        strategy=strategy,
+        memory=memory,
+        round_index=round_index,
+        seed=seed,
+    )
+
+
+def straight(start_xy, heading_rad: float, speed_mps: float, n: int, dt_s: float) -> list:
+    """``n`` waypoints from ``start_xy`` straight along ``heading_rad`` at ``speed_mps``."""
+    i = np.arange(n)[:, None]
+    d = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+    return (np.asarray(start_xy) + i * speed_mps * dt_s * d).round(3).tolist()
+
+
+def good_answer(k: int = 3, n: int = 31, dt_s: float = 2.0) -> dict:
+    """``k`` straight westward trajectories fanning out a little, ``n`` waypoints each."""
+    trajs = [
+        {
+            "label": f"course {h:+.2f}",
+            "waypoints": straight((262.0, 155.0), math.pi + h, 0.9, n, dt_s),
+        }
+        for h in np.linspace(-0.2, 0.2, k)
+    ]
+    return {"rationale": "keeps west along the channel", "trajectories": trajs}
+
+
+def memory_with_examples() -> FeedbackMemory:
+    mem = FeedbackMemory()
+    t = np.zeros((31, 4))
+    t[:, 0] = np.linspace(262, 208, 31)
+    t[:, 1] = 155.0
+    t[:, 2] = math.pi
+    t[:, 3] = 0.9
+    mem.add(FeedbackExample("feasible", t))
+    bad = t.copy()
+    bad[:, 1] = np.linspace(155, 100, 31)
+    mem.add(FeedbackExample("rejected", bad, reasons=("map.collision", "colreg.r15")))
+    edge = t.copy()
+    edge[:, 3] = 0.5
+    mem.add(FeedbackExample("edge_case", edge, note="slows down to yield"))
+    return mem
