@@ -3,7 +3,7 @@
     python benchmarks/bench_coverage.py
 
 Γ* is T1's ground truth with a finer dedup (so it has >= 1e5 members), cut to 1e5; Γ† is 1e3
-members of it jittered by 1 m per waypoint (a realistic mix of covering and not covering).
+members of it jittered by 1, 4 or 8 m per waypoint (coverage from ~1 down to a fraction).
 Prints the grid-hashed exact coverage next to an all-pairs numba loop with the same early exit and
 an all-pairs numpy broadcast (timed on a slice, scaled up), and the ratios.
 """
@@ -71,26 +71,34 @@ def main() -> None:
     gt = ground_truth(sc, make_episode(sc, 0).estimate(0)).trajectories
     rng = np.random.default_rng(0)
     g = np.ascontiguousarray(gt[rng.choice(len(gt), min(100_000, len(gt)), replace=False)][..., :2])
-    h = g[rng.choice(len(g), 1000, replace=False)] + rng.normal(0, 1.0, (1000, g.shape[1], 2))
-    h = np.ascontiguousarray(h)
     eps = ev.epsilon_m
-    coverage(g[:10], h[:10], eps)  # compile
-    _all_pairs(g[:10], h[:10], eps * eps)
-    t_fast, c_fast = _best(lambda: coverage(g, h, eps))
-    t_pairs, m_pairs = _best(lambda: _all_pairs(g, h, eps * eps), repeat=1)
-    n = 500
-    t_np, m_np = _best(lambda: _numpy_pairs(g[:n], h, eps), repeat=1)
-    t_np *= len(g) / n
-    assert abs(c_fast - m_pairs.mean()) < 1e-12 and np.array_equal(m_np, m_pairs[:n])
+    coverage(g[:10], g[:10], eps)  # compile
+    _all_pairs(g[:10], g[:10], eps * eps)
     print(
-        f"|Γ*| = {len(g)}, |Γ†| = {len(h)}, T = {g.shape[1]}, ε = {eps} m, coverage = {c_fast:.4f}"
+        f"|Γ*| = {len(g)} (T1, finer dedup), |Γ†| = 1000, T = {g.shape[1]}, ε = {eps} m, one thread"
     )
-    print(f"{'method':<44}{'seconds':>10}{'× slower':>10}")
-    print(f"{'grid hash + exact early exit (numba)':<44}{t_fast:>10.4f}{1.0:>10.1f}")
-    print(f"{'all pairs, early exit (numba)':<44}{t_pairs:>10.4f}{t_pairs / t_fast:>10.1f}")
     print(
-        f"{'all pairs, numpy broadcast (scaled from 500)':<44}{t_np:>10.2f}{t_np / t_fast:>10.0f}"
+        f"{'Γ† (1000 members of Γ*, jittered)':<36}{'coverage':>9}{'grid s':>9}{'pairs s':>9}"
+        f"{'ratio':>7}{'numpy s':>9}{'ratio':>7}"
     )
+    for jitter_m in (1.0, 4.0, 8.0):
+        h = g[rng.choice(len(g), 1000, replace=False)] + rng.normal(
+            0, jitter_m, (1000, g.shape[1], 2)
+        )
+        h = np.ascontiguousarray(h)
+        t_fast, c_fast = _best(lambda h=h: coverage(g, h, eps))
+        t_pairs, m_pairs = _best(lambda h=h: _all_pairs(g, h, eps * eps), repeat=1)
+        n = 200
+        t_np, m_np = _best(lambda h=h, n=n: _numpy_pairs(g[:n], h, eps), repeat=1)
+        t_np *= len(g) / n
+        assert abs(c_fast - m_pairs.mean()) < 1e-12 and np.array_equal(m_np, m_pairs[:n])
+        print(
+            f"{f'jitter {jitter_m:g} m per waypoint':<36}{c_fast:>9.3f}{t_fast:>9.4f}{t_pairs:>9.3f}"
+            f"{t_pairs / t_fast:>7.1f}{t_np:>9.1f}{t_np / t_fast:>7.0f}"
+        )
+    print("grid: grid hash on the last waypoint + exact early-exit check (metrics.coverage);")
+    print("pairs: all pairs with the same early exit (numba); numpy: all-pairs broadcast, timed on")
+    print("200 members and scaled to |Γ*|; ratio = baseline seconds / grid seconds.")
 
 
 if __name__ == "__main__":

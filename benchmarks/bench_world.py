@@ -1,6 +1,6 @@
 """World-model speed and exactness, measured side by side in one run on one thread.
 
-    NUMBA_NUM_THREADS=1 python benchmarks/bench_world.py [--n 10000] [--repeats 5]
+    NUMBA_NUM_THREADS=1 python benchmarks/bench_world.py [--n 10000] [--repeats 5] [--cpu]
 
 Workloads: B trajectories x 30 waypoints (``rollout`` of random controls) on a 200 m map with 50
 rotated rectangles plus a two-lane road, the observer and the rules sep.observer and
@@ -39,8 +39,18 @@ def bench_map_scenario():
         "bounds": [0.0, 0.0, 200.0, 200.0],
         "obstacles": random_rects(50, 200.0, seed=0),
         "lanes": [
-            {"id": "east", "centerline": [[0, 96], [200, 96]], "width_m": 4.0, "direction": "forward"},
-            {"id": "west", "centerline": [[0, 104], [200, 104]], "width_m": 4.0, "direction": "backward"},
+            {
+                "id": "east",
+                "centerline": [[0, 96], [200, 96]],
+                "width_m": 4.0,
+                "direction": "forward",
+            },
+            {
+                "id": "west",
+                "centerline": [[0, 104], [200, 104]],
+                "width_m": 4.0,
+                "direction": "backward",
+            },
         ],
     }
     s["observer"]["plan"] = {"waypoints": [[0.0, 20.0], [200.0, 180.0]], "speed_mps": 10.0}
@@ -73,12 +83,15 @@ def workload(sc, n, rng, around=None):
     return rollout(np.c_[xy, h, v], ctrl, sc.dt_s, lim)
 
 
+CLOCK = time.perf_counter  # --cpu: time.process_time (steadier on a shared machine)
+
+
 def best_rate(fn, n, repeats):
     best = np.inf
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = CLOCK()
         fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, CLOCK() - t)
     return n / best
 
 
@@ -101,11 +114,15 @@ def run(name, sc, traj, repeats, loop_n=200):
     feas = v.feasible
     # The all-feasible workload: no early exit possible.
     good = traj[feas]
-    r_mask_ok = r_tree_ok = float("nan")
+    r_mask_ok = r_tree_ok = r_chunk = float("nan")
     if len(good):
         tiled = np.ascontiguousarray(np.resize(good, (n, *good.shape[1:])))
         r_mask_ok = best_rate(lambda: wm.feasible_mask(tiled), n, repeats)
         r_tree_ok = best_rate(lambda: ref.ok(tiled), n, max(1, repeats // 2))
+        # Short chunks (2 waypoints from t0 = 3 dt), as the ground-truth lattice checks them.
+        chunk = np.ascontiguousarray(tiled[:, 3:5])
+        r_chunk = best_rate(lambda: wm.feasible_mask(chunk, t0_s=3 * sc.dt_s), n, repeats)
+    T = traj.shape[1]
     print(
         f"{name:28s} B={n} T={traj.shape[1]} feasible={feas.mean():.3f} compile={compile_s:.3f}s\n"
         f"  trajectories/s: shapely loop {r_loop:,.0f} | shapely STRtree {r_tree:,.0f} | "
@@ -113,7 +130,8 @@ def run(name, sc, traj, repeats, loop_n=200):
         f"  ratio ours/STRtree: mask {r_mask / r_tree:.1f}x, check {r_check / r_tree:.1f}x; "
         f"ours/loop: mask {r_mask / r_loop:.0f}x\n"
         f"  all-feasible workload: ours feasible_mask {r_mask_ok:,.0f} | STRtree {r_tree_ok:,.0f} "
-        f"| ratio {r_mask_ok / r_tree_ok:.1f}x\n"
+        f"| ratio {r_mask_ok / r_tree_ok:.1f}x; per waypoint: {1e9 / (r_mask_ok * T):.0f} ns "
+        f"(T={T}), {1e9 / (r_chunk * 2):.0f} ns (2-waypoint chunks)\n"
         f"  map verdict vs shapely: false accepts {fa}, false-reject rate {fr:.2e}"
     )
     return fa
@@ -124,9 +142,13 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=10_000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cpu", action="store_true", help="time CPU seconds, not wall seconds")
     args = ap.parse_args()
+    global CLOCK
+    if args.cpu:
+        CLOCK = time.process_time
     rng = np.random.default_rng(args.seed)
-    print(f"NUMBA_NUM_THREADS={os.environ['NUMBA_NUM_THREADS']}")
+    print(f"NUMBA_NUM_THREADS={os.environ['NUMBA_NUM_THREADS']}, clock={CLOCK.__name__}")
     sc = bench_map_scenario()
     fa = run("200 m map, 50 rectangles", sc, workload(sc, args.n, rng), args.repeats)
     for sid in builtin_ids():

@@ -33,8 +33,9 @@ def shared(tk):
 @pytest.mark.parametrize("task", TASKS)
 def test_every_strategy_on_every_task(tk, shared, task, method):
     try:
-        run = run_method_episode(task, method, 0, toolkit=tk, gts=shared[task], keep=True,
-                                 n_updates=N_UPDATES)
+        run = run_method_episode(
+            task, method, 0, toolkit=tk, gts=shared[task], keep=True, n_updates=N_UPDATES
+        )
     except (CheckpointError, MissingExtra) as e:
         pytest.skip(f"no shipped critic here: {e}")
     sc = tk.make_scenario(task)
@@ -42,8 +43,9 @@ def test_every_strategy_on_every_task(tk, shared, task, method):
     assert [r["update"] for r in run.rows] == list(range(1, N_UPDATES + 1))
     for row, rec in zip(run.rows, run.records, strict=True):
         r = rec.result
-        assert row["proposer"] == ("offline" if method in ("cot", "giot", "tot", "trace",
-                                                           "trace-nocritic") else "none")
+        assert row["proposer"] == (
+            "offline" if method in ("cot", "giot", "tot", "trace", "trace-nocritic") else "none"
+        )
         assert 0.0 <= row["coverage"] <= row["oracle_coverage"] + 1e-9
         assert 0.0 <= row["oracle_coverage"] <= 1.0
         assert row["n_feasible_out"] <= row["n_out"] <= ev.n_hypotheses

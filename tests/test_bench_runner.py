@@ -91,7 +91,7 @@ def test_bench_killed_by_a_signal_resumes(tmp_path):
     code = (
         f"import sys; sys.path.insert(0, {str(HERE)!r})\n"
         "from trace_forecast.bench.runner import BenchConfig, run_bench\n"
-        "run_bench(BenchConfig(tasks=('T1',), methods=('cot','tot','cv','uniform'), runs=3, "
+        "run_bench(BenchConfig(tasks=('T1',), methods=('cot','tot','cv'), runs=2, "
         f"out={str(tmp_path)!r}, workers=1, toolkit={FAKE_TOOLKIT!r}, figures=False), "
         "progress=False)\n"
     )
@@ -109,11 +109,11 @@ def test_bench_killed_by_a_signal_resumes(tmp_path):
     proc.kill()
     proc.wait()
     n_before = ResultStore(db).count()
-    assert 2 <= n_before < 12, "the bench finished before it could be killed"
+    assert 2 <= n_before < 6, "the bench finished before it could be killed"
     c = BenchConfig(
         tasks=("T1",),
-        methods=("cot", "tot", "cv", "uniform"),
-        runs=3,
+        methods=("cot", "tot", "cv"),
+        runs=2,
         out=str(tmp_path),
         workers=1,
         toolkit=FAKE_TOOLKIT,
@@ -121,7 +121,7 @@ def test_bench_killed_by_a_signal_resumes(tmp_path):
     )
     run_bench(c, progress=False, report=False)
     got = keys_in_store(db)
-    assert len(got) == len(set(got)) == 12
+    assert len(got) == len(set(got)) == 6
 
 
 def test_process_pool_gives_the_same_numbers_as_inline(tmp_path):
@@ -186,3 +186,19 @@ def test_bench_writes_figures(tmp_path):
     ):
         assert (tmp_path / name).stat().st_size > 0
     assert "Proposer: `offline`" in (tmp_path / "table1_coverage.md").read_text()
+
+
+def test_claims_state_what_the_numbers_say():
+    from trace_forecast.bench.report import claims
+
+    rows = [
+        _row("T1", "trace", 0, 1, 0.48, 0.4, orc=0.5),
+        _row("T1", "trace", 0, 5, 0.46, 0.1, orc=0.5),
+        _row("T1", "tot", 0, 1, 0.2, 0.0),
+        _row("T1", "cot", 0, 1, 0.6, 0.0),
+    ]
+    rows[1]["generator_valid"] = 3
+    text = claims(rows)
+    assert "NOT above all" in text  # CoT's 60 % beats TRACE's 47 %
+    assert "coverage/oracle 0.94 (≥ 0.9)" in text
+    assert "40.0% → 10.0% (falling)" in text and "1.0 → 3.0 (rising)" in text

@@ -104,14 +104,14 @@ def test_separation_from_the_observer():
 def test_diversity_closed_form():
     B, K, T = 2, 3, 5
     parents = torch.zeros(B, T, 2)
-    # Head k is shifted north by k metres: parent distances 0, 1, 2; pairwise 1, 2, 1.
+    # Head k is shifted north by k metres: parent distances 0, 1, 2; nearest other head 1, 1, 1.
     kids = torch.zeros(B, K, T, 2)
     kids[..., 1] = torch.arange(K, dtype=torch.float32).view(1, K, 1)
     margin = 2.0
     got = diversity_loss(parents, kids, margin, head_weight=0.5).item()
     r_par = np.mean([0, 0.5, 1.0])
-    r_kk = np.mean([0.5, 1.0, 0.5, 0.5, 1.0, 0.5])
-    assert got == pytest.approx(-(r_par + 0.5 * r_kk), abs=1e-4)
+    r_nn = np.mean([0.0, 0.5, 0.5])  # nearest of {parent, other heads}: 0, 1, 1 m
+    assert got == pytest.approx(-(r_par + 0.5 * r_nn), abs=1e-4)
 
 
 @pytest.mark.parametrize("task", ["T2", "T4"])

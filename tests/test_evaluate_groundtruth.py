@@ -171,3 +171,7 @@ def test_custom_world_prunes_and_bypasses_the_cache(t4, tmp_path):
     y = g.trajectories[..., 1]
     assert len(g) > 0 and (y >= -2.0).all() and (y <= 0.0).all()
     assert not (tmp_path / "groundtruth").exists()
+    # The scenario's own (default) world model is the cached one.
+    std = ground_truth(sc, est, world=default_world(sc), cache_dir=tmp_path)
+    assert (tmp_path / "groundtruth").exists() and not std.cached
+    assert ground_truth(sc, est, cache_dir=tmp_path).cached

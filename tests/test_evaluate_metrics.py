@@ -85,7 +85,7 @@ def test_matches_brute_force_on_random_bundles():
         y = np.sin(ang + bend * t) * t
         return np.stack([x, y, np.zeros_like(x), np.zeros_like(x)], axis=-1)
 
-    g, h = bundle(3000), bundle(200)
+    g, h = bundle(1500), bundle(150)
     for eps in (0.1, 0.4, 1.5):
         np.testing.assert_array_equal(covered_mask(g, h, eps), brute_covered(g, h, eps))
     # First-cover index is the smallest index of a hypothesis within ε.

@@ -205,3 +205,12 @@ def test_never_imports_the_world_model_or_ground_truth():
                 names += [a.name for a in node.names]
         bad = [n for n in names if "world" in n or "evaluate" in n]
         assert not bad, f"{f.name} imports {bad}"
+
+
+def test_unreadable_memory_examples_are_ignored_not_fatal():
+    req = _request("T2", k=4)
+    mem = FeedbackMemory()
+    mem.add(FeedbackExample("rejected", np.zeros((5, 2)), ("map.offroad",)))
+    mem.add(FeedbackExample("feasible", np.full((31, 4), np.nan)))
+    a = OfflineProposer(seed=0).propose(replace(req, memory=mem))
+    assert a.trajectories.shape == (4, 31, 4) and np.all(np.isfinite(a.trajectories))

@@ -9,14 +9,8 @@ import pytest
 
 from trace_forecast.core import REASONS
 from trace_forecast.errors import ParseError
-from trace_forecast.propose.context import (
-    cached_request_png,
-    describe_request,
-    downsample,
-    image_fingerprint,
-    prompt_fields,
-    render_request_png,
-)
+from trace_forecast.propose.context import describe_request, downsample, prompt_fields
+from trace_forecast.propose.image import cached_request_png, image_fingerprint, render_request_png
 from trace_forecast.propose.prompts import STRATEGIES, load_prompt
 from vlm_servers import make_request, memory_with_examples
 

@@ -46,7 +46,7 @@ def test_well_formed_answer_and_what_the_request_carries(vlm_server, fake_key, t
     assert req.path == "/v1/chat/completions"
     assert req.headers["authorization"] == f"Bearer {FAKE_KEY}"
     body = req.body
-    assert body["model"] == "fake-model" and body["max_tokens"] == 4096
+    assert body["model"] == "fake-model" and body["max_tokens"] == 2048  # output_cap(3, 31)
     user = body["messages"][1]["content"]
     image = next(c for c in user if c["type"] == "image_url")["image_url"]["url"]
     assert image.startswith("data:image/png;base64,")

@@ -66,6 +66,10 @@ def test_missing_sdk_is_a_missing_extra(monkeypatch):
     p = make_proposer("openai:m", base_url="http://127.0.0.1:1/v1")
     with pytest.raises(MissingExtra, match=r"pip install 'trace-forecast\[vlm\]'"):
         p._create_client()
+    from vlm_servers import make_request
+
+    with pytest.raises(MissingExtra):  # through propose too, not wrapped in a BackendError
+        p.propose(make_request())
 
 
 def test_retry_after_parsing():
@@ -135,3 +139,11 @@ def test_cache_and_transcript_default_from_the_environment(monkeypatch, tmp_path
     assert p.cache.root == tmp_path / "c" and p.transcript.path == tmp_path / "t.jsonl"
     q = make_proposer("openai:m", base_url="http://127.0.0.1:1/v1", cache_dir=tmp_path / "x")
     assert q.cache.root == tmp_path / "x"
+
+
+def test_output_cap_grows_with_the_answer_size():
+    from trace_forecast.propose.vlm import output_cap
+
+    assert output_cap(1, 31) == 2048  # floor
+    assert output_cap(16, 31) == int(1.25 * (16 * 340 + 400))  # 7300
+    assert output_cap(64, 31) == 16384  # ceiling

@@ -63,7 +63,8 @@ class FakeWorld:
             any_bad |= v
         feasible = ~any_bad.any(axis=1)
         first = np.where(feasible, -1, np.argmax(any_bad, axis=1))
-        reasons = [[c for c, v in bad.items() if v[i].any()] for i in range(B)]
+        per = {c: v.any(axis=1) for c, v in bad.items()}
+        reasons = [[c for c in per if per[c][i]] for i in range(B)]
         return Verdict(feasible, first, reasons)
 
     def feasible_mask(self, batch, t0_s):
@@ -120,14 +121,14 @@ class FakeEpisode:
 
 
 def fake_ground_truth(sc, estimate, cache_dir=None):
-    """A small lattice (3 accel × 5 curvature levels × 3 segments) from the estimate, filtered by F."""
+    """A small lattice (3 accel × 5 curvature levels × 2 segments) from the estimate, filtered by F."""
     t = time.perf_counter()
     lim = sc.limits
     a = np.array([-1.0, 0.0, 1.0]) * lim.max_accel_mps2
     k = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) * lim.max_curvature_1pm
     ctrl = np.array(np.meshgrid(a, k, indexing="ij")).reshape(2, -1).T  # (15, 2)
-    idx = np.array(np.meshgrid(*[np.arange(15)] * 3, indexing="ij")).reshape(3, -1).T
-    per = np.array_split(np.arange(sc.n_steps), 3)
+    idx = np.array(np.meshgrid(*[np.arange(15)] * 2, indexing="ij")).reshape(2, -1).T
+    per = np.array_split(np.arange(sc.n_steps), 2)
     piece = np.concatenate([np.full(len(p), i) for i, p in enumerate(per)])
     u = ctrl[idx][:, piece]
     init = np.repeat(np.asarray(estimate.state, float)[None], len(u), axis=0)
@@ -193,6 +194,8 @@ def fake_render_scene(
     verdicts=None,
     ground_truth=None,
     out=None,
+    title=None,
+    show_truth=False,
 ):
     import matplotlib
 

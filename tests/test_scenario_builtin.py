@@ -36,7 +36,8 @@ def test_grid_and_domain_numbers(task):
         assert sc.footprint == (4.5, 1.8)
         for lane in sc.lanes:
             assert lane.kind == "lane" and lane.direction in ("forward", "backward")
-    assert sc.spec.evaluation.n_hypotheses == 64 and sc.spec.evaluation.max_calls == 12
+    # N and the call budget are calibrated in docs/protocol.md; they must be equal across tasks.
+    assert sc.spec.evaluation.n_hypotheses == 128 and sc.spec.evaluation.max_calls == 12
 
 
 EXPECTED_RULES = {

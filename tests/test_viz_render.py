@@ -160,5 +160,5 @@ def test_background_raster_is_drawn(tmp_path):
     p.write_text(yaml.safe_dump(src))
     from trace_forecast.errors import ScenarioError
 
-    with pytest.raises(ScenarioError, match="map.background.image"):
+    with pytest.raises(ScenarioError, match=r"map\.background\.image"):
         render_scene(make_scenario(p))

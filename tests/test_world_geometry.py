@@ -30,8 +30,10 @@ def layered_spec():
             },
             {"kind": "rect", "center": [60, 100], "length_m": 30, "width_m": 12, "heading_deg": 20},
         ],
-        "obstacles": random_rects(12, 120.0, seed=5, min_m=1.0, max_m=8.0)
-        + [{"kind": "circle", "center": [90, 80], "radius_m": 4.0}],
+        "obstacles": [
+            *random_rects(12, 120.0, seed=5, min_m=1.0, max_m=8.0),
+            {"kind": "circle", "center": [90, 80], "radius_m": 4.0},
+        ],
         "restricted": [
             {"kind": "polygon", "exterior": [[20, 60], [35, 60], [35, 62], [22, 75], [20, 75]]},
             {"kind": "circle", "center": [30, 20], "radius_m": 6.0},
@@ -43,7 +45,11 @@ def layered_spec():
 def random_batch(sc, B, T, rng):
     lo, hi = np.array(sc.bounds[:2]) - 5, np.array(sc.bounds[2:]) + 5
     lim = sc.limits
-    init = np.c_[rng.uniform(lo, hi, (B, 2)), rng.uniform(-np.pi, np.pi, B), rng.uniform(0, lim.max_speed_mps, B)]
+    init = np.c_[
+        rng.uniform(lo, hi, (B, 2)),
+        rng.uniform(-np.pi, np.pi, B),
+        rng.uniform(0, lim.max_speed_mps, B),
+    ]
     ctrl = np.stack(
         [
             rng.uniform(-lim.max_decel_mps2, lim.max_accel_mps2, (B, T - 1)),
@@ -150,6 +156,11 @@ def test_builtin_maps_no_false_accepts(sid):
     geo_ok = np.array([not (set(r) & MAP_CODES) for r in v.reasons])
     assert not (geo_ok & ~ref).any()
     assert (~geo_ok & ref).mean() == 0.0
+    # The fast path (early exits, rules and lanes included) agrees with the full check.
+    ok, first = wm.feasible_mask(traj, t0_s=2 * sc.dt_s)
+    v2 = wm.check(traj, t0_s=2 * sc.dt_s)
+    np.testing.assert_array_equal(ok, v2.feasible)
+    np.testing.assert_array_equal(first, v2.first_violation_step)
 
 
 def test_exact_at_contact_found_by_bisection(layered):

@@ -58,7 +58,9 @@ def straight(speeds, dt_s, heading=0.0):
     steps=st.integers(1, 30),
     curv_scale=st.floats(0.0, 3.0),
 )
-def test_rollout_within_limits_is_kinematically_feasible(road, marine, seed, domain, steps, curv_scale):
+def test_rollout_within_limits_is_kinematically_feasible(
+    road, marine, seed, domain, steps, curv_scale
+):
     wm = road if domain == "road" else marine
     lim = wm.scenario.limits
     rng = np.random.default_rng(seed)

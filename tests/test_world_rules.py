@@ -146,7 +146,13 @@ def test_r13_overtaking_keep_clear():
 
 
 # --- colreg.r9 narrow channel ---------------------------------------------------------------------
-CHANNEL = {"id": "ch", "kind": "channel", "direction": "both", "width_m": 20.0, "centerline": [[-500, 100], [500, 100]]}
+CHANNEL = {
+    "id": "ch",
+    "kind": "channel",
+    "direction": "both",
+    "width_m": 20.0,
+    "centerline": [[-500, 100], [500, 100]],
+}
 R9 = {"id": "colreg.r9", "params": {"port_tolerance_m": 1.0}}
 
 
@@ -176,7 +182,10 @@ def drive(x, y, heading_deg, speed, steps=20, dt=0.25, lateral_mps=0.0):
     h = math.radians(heading_deg)
     k = np.arange(steps + 1)
     return np.c_[
-        x + speed * math.cos(h) * dt * k, y + speed * math.sin(h) * dt * k, np.full(steps + 1, h), np.full(steps + 1, speed)
+        x + speed * math.cos(h) * dt * k,
+        y + speed * math.sin(h) * dt * k,
+        np.full(steps + 1, h),
+        np.full(steps + 1, speed),
     ][None]
 
 
@@ -212,7 +221,7 @@ def test_lane_speed_limit():
 
 
 def test_unknown_rule_parameter_is_a_clear_error():
-    with pytest.raises(ScenarioError, match="unknown parameter.*max_port_degs"):
+    with pytest.raises(ScenarioError, match=r"unknown parameter.*max_port_degs"):
         marine([{"id": "colreg.r14", "params": {"max_port_degs": 5.0}}], HEAD_ON_OBS)
 
 

@@ -205,6 +205,9 @@ def write_report(cfg: Any, store: Any) -> dict[str, Path]:
     lead = [m for m in gen_methods if m.startswith("trace")] + [
         m for m in gen_methods if not m.startswith("trace")
     ]
+    paths["claims"] = out / "claims.md"
+    lead = "trace" if any(r["method"] == "trace" for r in rows) else "trace-nocritic"
+    paths["claims"].write_text(f"Proposer: `{proposer}`\n\n" + claims(rows, lead) + "\n")
     paths["table2"].write_text(
         f"Proposer: `{proposer}`. Invalid % = share of everything the generator (and, for "
         "TRACE, the critic) produced in an update that the world model rejected.\n\n"
@@ -218,3 +221,41 @@ def write_report(cfg: Any, store: Any) -> dict[str, Path]:
         if fig4(cfg, p4):
             paths["fig4"] = p4
     return paths
+
+
+def claims(rows: list[dict[str, Any]], lead: str = "trace") -> str:
+    """The paper's claims checked on these rows, as plain statements (true or false, with numbers).
+
+    * the lead method's coverage above ToT, GIoT and CoT on every task;
+    * its coverage ≥ 0.9 of oracle@N (mean of the per-update ratios);
+    * its invalid fraction falling M1 → M5 and its generator-only valid count rising (means over
+      runs, first vs last update).
+    """
+    tasks = sorted({r["task"] for r in rows})
+    g = _group(rows, "task", "method")
+    out = []
+    for t in tasks:
+        lead_cov = _ms([r["coverage"] for r in g.get((t, lead), [])])[0]
+        if math.isnan(lead_cov):
+            continue
+        others = {
+            m: _ms([r["coverage"] for r in g.get((t, m), [])])[0]
+            for m in ("tot", "giot", "cot")
+            if (t, m) in g
+        }
+        beats = all(lead_cov > v for v in others.values())
+        ratio = _ms([r["coverage_over_oracle"] for r in g[(t, lead)]])[0]
+        by_u = _group(g[(t, lead)], "update")
+        ups = sorted(u for (u,) in by_u)
+        inv = [_ms([r["invalid_fraction"] for r in by_u[(u,)]])[0] for u in ups]
+        gv = [_ms([r["generator_valid"] for r in by_u[(u,)]])[0] for u in ups]
+        vs = ", ".join(f"{m} {100 * v:.1f}%" for m, v in others.items())
+        out.append(
+            f"- {t}: {lead} {100 * lead_cov:.1f}% vs {vs} → "
+            f"{'above all' if beats else 'NOT above all'}; coverage/oracle {ratio:.2f} "
+            f"({'≥' if ratio >= 0.9 else '<'} 0.9); invalid M{ups[0]}→M{ups[-1]} "
+            f"{100 * inv[0]:.1f}% → {100 * inv[-1]:.1f}% "
+            f"({'falling' if inv[-1] < inv[0] else 'not falling'}); generator-only valid "
+            f"{gv[0]:.1f} → {gv[-1]:.1f} ({'rising' if gv[-1] > gv[0] else 'not rising'})"
+        )
+    return "\n".join(out)

@@ -21,11 +21,13 @@ def load_trajectory_file(path: str | Path) -> dict[str, Any]:
     except OSError as e:
         raise TrajectoryError(f"{p}: cannot read the file: {e.strerror}") from e
     except json.JSONDecodeError as e:
-        raise TrajectoryError(f"{p}: not valid JSON (line {e.lineno}, column {e.colno}): {e.msg}") from e
+        raise TrajectoryError(
+            f"{p}: not valid JSON (line {e.lineno}, column {e.colno}): {e.msg}"
+        ) from e
     if not isinstance(data, dict) or not isinstance(data.get("trajectories"), list):
         raise TrajectoryError(
             f'{p}: expected an object {{"t0_s": 0.0, "dt_s": ..., "trajectories": [[[x, y, heading, '
-            f'speed], ...], ...]}}'
+            f"speed], ...], ...]}}"
         )
     return data
 
@@ -76,7 +78,9 @@ def check(
     task: str = typer.Argument(..., help="Built-in scenario id (T1..T5) or a scenario YAML path."),
     file: Path = typer.Argument(..., help='Trajectory JSON: {"t0_s", "dt_s", "trajectories"}.'),
     as_json: bool = typer.Option(False, "--json", help="Print the verdicts as JSON."),
-    t0: float | None = typer.Option(None, "--t0", help="Time of the first waypoint [s] (overrides t0_s)."),
+    t0: float | None = typer.Option(
+        None, "--t0", help="Time of the first waypoint [s] (overrides t0_s)."
+    ),
 ) -> None:
     """Judge trajectories with the world model: feasible, reason codes, first violating step."""
     verdicts = check_file(task, file, t0)

@@ -54,13 +54,16 @@ def run(
 
 
 def _print_summary(summary: dict, out: Path) -> None:
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
     rows = summary["updates"]
     t = Table(
         title=f"{summary['task']} · {summary['method']} · proposer {summary['proposer']} · "
-        f"seed {summary['seed']}"
+        f"seed {summary['seed']}",
+        box=box.SIMPLE,
+        padding=(0, 1),
     )
     cols = [
         ("update", "M", "M{}"),
@@ -87,6 +90,7 @@ def _print_summary(summary: dict, out: Path) -> None:
             cells.append("" if v is None else f.format(v))
         t.add_row(*cells)
     con = Console()
+    con.width = max(con.width, 110)  # the table is wide; let a narrow or non-tty console wrap it
     con.print(t)
     con.print(
         f"wrote {out / 'run.json'}" + (" and update_M*.png" if summary.get("figures") else "")

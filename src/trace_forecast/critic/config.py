@@ -54,6 +54,7 @@ class CriticConfig:
         alpha: weight of L_feas; beta: weight of L_div.
         div_margin_eps: distance from the parent rewarded up to this many ε.
         head_div_weight: weight of the among-heads diversity term inside L_div.
+        fit_weight: weight of the fit to verified alternatives (:mod:`.targets`); 0 turns it off.
     """
 
     k_heads: int = 8
@@ -71,6 +72,7 @@ class CriticConfig:
     beta: float = 0.1
     div_margin_eps: float = 5.0
     head_div_weight: float = 1.0
+    fit_weight: float = 1.0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

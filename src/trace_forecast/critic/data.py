@@ -36,6 +36,8 @@ class VariantData:
     parents: np.ndarray
     t0_s: np.ndarray
     observer_xy: np.ndarray
+    targets: np.ndarray | None = None  # (N, K, T, 2) verified alternatives, see targets.py
+    target_mask: np.ndarray | None = None  # (N, K)
 
 
 def builtin_spec_dict(family: str) -> dict[str, Any]:

@@ -14,7 +14,8 @@ limits, on distance from the observations beyond their gate, and on the rules th
 ``colreg.r13`` and ``r15`` (geometry of who crosses ahead of whom) have no surrogate: the exact
 checker filters them. Acceleration and curvature need none: Ξ* comes out of the kinematic model.
 L_div rewards each head's max-over-time distance from the parent up to a margin (in units of the
-task's ε) and the distance between heads, so the K heads do not collapse onto one manoeuvre.
+task's ε) and its distance to the nearest other head or the parent, so the K heads do not collapse
+onto one manoeuvre (they did, onto "stop", with a mean pairwise term).
 """
 
 from __future__ import annotations
@@ -113,10 +114,10 @@ def feasibility_terms(
         observer_xy: ``(N, T, 2)`` observer positions at the same times [m].
         obs_targets: (step index ``(M,)`` long, position ``(M, 2)`` [m], gate radius ``(M,)`` [m])
             of observations inside the time grid, shared by all N.
-        margin_m: clearance demanded beyond the exact limits (default 5 % of the footprint width).
+        margin_m: clearance demanded beyond the exact limits (default 10 % of the footprint width).
     """
     L, W = st.footprint
-    m = 0.05 * W if margin_m is None else margin_m
+    m = 0.1 * W if margin_m is None else margin_m
     lim = st.limits
     pts = footprint_points(states, L, W)  # (N, T, 9, 2)
     smp = sample_grid(st, pts)  # (N, T, 9, 8)
@@ -203,7 +204,11 @@ def feasibility_loss(st: SceneTensors, states: torch.Tensor, **kw) -> torch.Tens
 def diversity_loss(
     parents_xy: torch.Tensor, children_xy: torch.Tensor, margin_m: float, head_weight: float
 ) -> torch.Tensor:
-    """−(mean capped distance from the parent + head_weight · mean capped distance between heads).
+    """−(mean capped distance from the parent + head_weight · mean capped nearest-neighbour distance).
+
+    The second term is each head's distance to the nearest of {its parent, the other heads}: it is
+    zero when heads coincide (all "stop"), so it rewards K *different* alternatives, each a new tube
+    of Γ*, which is what novel coverage counts.
 
     Args:
         parents_xy: ``(B, T, 2)``; children_xy: ``(B, K, T, 2)`` [m]. Distances are max over time,
@@ -213,12 +218,14 @@ def diversity_loss(
     r_par = torch.clamp(d_par / margin_m, max=1.0).mean()
     K = children_xy.shape[1]
     if K < 2:
-        return -r_par
+        return -(1 + head_weight) * r_par
     diff = children_xy[:, :, None] - children_xy[:, None]  # (B, K, K, T, 2)
     d_kk = torch.sqrt((diff * diff).sum(-1) + 1e-9).amax(-1)
-    off = ~torch.eye(K, dtype=torch.bool)
-    r_kk = torch.clamp(d_kk[:, off] / margin_m, max=1.0).mean()
-    return -(r_par + head_weight * r_kk)
+    eye = torch.eye(K, dtype=torch.bool, device=d_kk.device)
+    d_kk = d_kk.masked_fill(eye, float("inf"))
+    nn = torch.minimum(d_kk.amin(-1), d_par)
+    r_nn = torch.clamp(nn / margin_m, max=1.0).mean()
+    return -(r_par + head_weight * r_nn)
 
 
 def observation_targets(

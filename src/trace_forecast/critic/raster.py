@@ -112,10 +112,12 @@ def _lane_fields(lanes, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
     return [lane1, d1c, d1s, lane2, d2c, d2s, chan, tc, ts, lat]
 
 
-def build_raster(scenario, cells: int = 160) -> MapRaster:
-    """Compute the global raster of ``scenario`` with ``cells`` cells along its longer side."""
+def build_raster(scenario, max_cells: int = 512) -> MapRaster:
+    """Compute the global raster of ``scenario``: cells of half the footprint width (bilinear
+    samples of the signed distance are then good to a few centimetres where it matters), at most
+    ``max_cells`` along the longer side."""
     xmin, ymin, xmax, ymax = scenario.bounds
-    cell = max(xmax - xmin, ymax - ymin) / (cells - 1)
+    cell = max(0.5 * scenario.footprint[1], max(xmax - xmin, ymax - ymin) / (max_cells - 1))
     xs = np.arange(xmin, xmax + 0.5 * cell, cell)
     ys = np.arange(ymin, ymax + 0.5 * cell, cell)
     X, Y = np.meshgrid(xs, ys)

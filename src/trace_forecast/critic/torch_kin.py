@@ -58,6 +58,18 @@ def from_latent(z, centre, half):
     return centre + half * np.tanh(z)
 
 
+def _st_clamp(x, lo, hi):
+    """Clamp in the forward pass, identity gradient in the backward pass (straight-through).
+
+    With a plain clamp a head that has braked to a standstill (speed bound active) or turns at the
+    yaw-rate limit gets no gradient and stays there; the forward values are exactly arc_step's.
+    """
+    import torch
+
+    c = torch.maximum(torch.minimum(x, hi), lo)
+    return x + (c - x).detach()
+
+
 def rollout_torch(initial, controls, dt_s: float, limits):
     """Differentiable :func:`~trace_forecast.sim.kinematics.rollout`.
 
@@ -77,12 +89,12 @@ def rollout_torch(initial, controls, dt_s: float, limits):
         a = controls[:, k, 0]
         lo = torch.clamp((limits.min_speed_mps - v) / dt_s, min=-limits.max_decel_mps2)
         hi = torch.clamp((limits.max_speed_mps - v) / dt_s, max=limits.max_accel_mps2)
-        a = torch.maximum(torch.minimum(a, hi), lo)
+        a = _st_clamp(a, lo, hi)
         v1 = v + a * dt_s
         s = 0.5 * (v + v1) * dt_s
         vmean = torch.clamp(0.5 * (v + v1), min=1e-9)
         kl = torch.clamp(limits.max_yaw_rate_radps / vmean, max=kmax)
-        kap = torch.maximum(torch.minimum(controls[:, k, 1], kl), -kl)
+        kap = _st_clamp(controls[:, k, 1], -kl, kl)
         dh = kap * s
         small = dh.abs() < 1e-6
         ksafe = torch.where(small, torch.ones_like(kap), kap)

@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import CheckpointError
 from .config import WEIGHTS_NAME, CriticConfig, write_checkpoint_config
 from .data import FAMILIES, VariantData, builtin_spec_dict, make_variant, variant_data
+from .targets import alternative_targets, fit_loss
 
 STATE_NAME = "train_state.pt"
 
@@ -29,15 +30,22 @@ def build_dataset(
     n_variants: int = 6,
     n_eps: int = 2,
     per_start: int = 12,
+    k_targets: int = 0,
 ) -> dict[str, list[VariantData]]:
-    """Per family, ``n_variants`` randomised variants with their parents (seeded)."""
+    """Per family, ``n_variants`` randomised variants with their parents (seeded), and with
+    ``k_targets`` verified alternatives per parent when > 0 (see :mod:`.targets`)."""
     rng = np.random.default_rng([seed, 7919])
     out: dict[str, list[VariantData]] = {}
     for fam, spec in specs.items():
         out[fam] = []
         for j in range(n_variants):
             sc = make_variant(spec, rng, f"{spec['id']}-critic-train-{j}")
-            out[fam].append(variant_data(sc, fam, rng, n_eps=n_eps, per_start=per_start))
+            vd = variant_data(sc, fam, rng, n_eps=n_eps, per_start=per_start)
+            if k_targets:
+                tg = alternative_targets(vd, k_targets, rng)
+                if tg is not None:
+                    vd.targets, vd.target_mask = tg
+            out[fam].append(vd)
     return out
 
 
@@ -69,7 +77,9 @@ def batch_loss(
         np.repeat(vd.observer_xy[idx, :n_points], K, axis=0).astype(np.float32)
     )
     terms = feasibility_terms(st, states, observer_xy=obs_xy.to(dev))
-    feas = torch.stack(list(terms.values())).sum(0).mean()
+    # log1p per trajectory: linear for small violations (what the critic can repair), bounded for a
+    # hopeless parent far off the map, which would otherwise dominate the batch.
+    feas = torch.log1p(torch.stack(list(terms.values())).sum(0)).mean()
     par_xy = torch.from_numpy(par[..., :2].astype(np.float32)).to(dev)
     div = diversity_loss(
         par_xy,
@@ -77,8 +87,16 @@ def batch_loss(
         cfg.div_margin_eps * st.epsilon_m,
         cfg.head_div_weight,
     )
-    loss = cfg.alpha * feas + cfg.beta * div
-    return loss, {"loss": loss.item(), "feas": feas.item(), "div": div.item()}
+    # A small pull towards zero offsets keeps the latent controls out of tanh saturation.
+    reg = 1e-3 * (off * off).mean()
+    loss = cfg.alpha * feas + cfg.beta * div + reg
+    fit = torch.zeros(())
+    if cfg.fit_weight > 0 and vd.targets is not None:
+        tgt = torch.from_numpy(vd.targets[idx, :, :n_points]).to(dev)
+        tm = torch.from_numpy(vd.target_mask[idx]).to(dev)
+        fit = fit_loss(states.view(B, K, T, 4)[..., :2], tgt, tm, cfg.div_margin_eps * st.epsilon_m)
+        loss = loss + cfg.fit_weight * fit
+    return loss, {"loss": loss.item(), "feas": feas.item(), "div": div.item(), "fit": fit.item()}
 
 
 def _save_state(path: Path, critic, opt, sched, step: int, history: list[list[float]]) -> None:
@@ -119,7 +137,7 @@ def train_critic(
     last periodic checkpoint stays; no final weights): tests use it to check ``resume``.
 
     Returns:
-        ``{"out_dir", "steps", "seconds", "history": [[step, loss, feas, div], ...], "device"}``.
+        ``{"out_dir", "steps", "seconds", "history": [[step, loss, feas, div, fit], ...], "device"}``.
     """
     import torch
 
@@ -134,7 +152,7 @@ def train_critic(
     device = "cuda" if torch.cuda.is_available() else "cpu"
     specs = specs or default_specs()
     t_start = time.perf_counter()
-    data = build_dataset(specs, seed, n_variants=n_variants)
+    data = build_dataset(specs, seed, n_variants=n_variants, k_targets=cfg.k_heads if cfg.fit_weight > 0 else 0)
     t_data = time.perf_counter() - t_start
     critic = CounterfactualCritic(cfg)
     critic.net.to(device)
@@ -177,14 +195,14 @@ def train_critic(
         rng = np.random.default_rng([seed, step])
         n_pts = int(lengths[rng.integers(len(lengths))])
         opt.zero_grad()
-        logs = np.zeros(3)
+        logs = np.zeros(4)
         for fam in fams:
             vd = data[fam][rng.integers(len(data[fam]))]
             n_pts_f = min(n_pts, vd.parents.shape[1])
             idx = rng.integers(0, len(vd.parents), batch_per_family)
             loss, parts = batch_loss(critic, vd, idx, n_pts_f)
             (loss / len(fams)).backward()
-            logs += np.array([parts["loss"], parts["feas"], parts["div"]]) / len(fams)
+            logs += np.array([parts["loss"], parts["feas"], parts["div"], parts["fit"]]) / len(fams)
         torch.nn.utils.clip_grad_norm_(critic.net.parameters(), 1.0)
         opt.step()
         sched.step()
@@ -193,7 +211,7 @@ def train_critic(
             bar[0].update(
                 bar[1],
                 advance=1,
-                description=f"loss {logs[0]:+.3f} feas {logs[1]:.3f} div {logs[2]:+.3f}",
+                description=f"loss {logs[0]:+.3f} feas {logs[1]:.3f} div {logs[2]:+.3f} fit {logs[3]:.3f}",
             )
         if (step + 1) % ckpt_every == 0 or step + 1 == steps:
             _save_state(state_path, critic, opt, sched, step + 1, history)

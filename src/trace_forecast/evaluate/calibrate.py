@@ -18,12 +18,11 @@ import numpy as np
 
 from ..core import StateEstimate
 from ..scenario.registry import builtin_ids, make_scenario
-from . import _kernels as K
 from .groundtruth import ground_truth
-from .metrics import coverage, oracle_curve
+from .metrics import coverage, hit, neighbours, oracle_curve
 
 NS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
-EPS_FACTORS = (0.5, 0.75, 1.0, 1.25, 1.5)
+EPS_FACTORS = (0.5, 0.75, 1.0, 1.25)
 
 
 def member_coverage(g: np.ndarray, eps: float, n: int = 200, seed: int = 0) -> np.ndarray:
@@ -31,7 +30,7 @@ def member_coverage(g: np.ndarray, eps: float, n: int = 200, seed: int = 0) -> n
     rng = np.random.default_rng(seed)
     q = np.ascontiguousarray(g[rng.choice(len(g), min(n, len(g)), replace=False)][..., :2])
     r = np.ascontiguousarray(g[..., :2])
-    indptr, _ = K.neighbour_lists(q, r, *K.grid_index(r[:, -1], eps), eps * eps)
+    indptr, _ = neighbours(q, r, eps)
     return np.diff(indptr) / len(g)
 
 
@@ -62,6 +61,8 @@ def calibrate_task(task: str, seeds: int) -> dict[str, Any]:
                 "size": len(g),
                 "build_s": gt.build_seconds,
                 "offset_m": float(np.hypot(*gt.position_offset_m)),
+                # Is the target's actual future (one legal behaviour) within ε of some member?
+                "truth_in_gt": hit(ep.true_future(u), g, ev.epsilon_m) if len(g) else False,
             }
             if len(g):
                 rng = np.random.default_rng(seed * 100 + u)
@@ -98,6 +99,7 @@ def summarise(res: dict[str, Any]) -> dict[str, Any]:
         "build_s_median": float(np.median([r["build_s"] for r in res["rows"]])),
         "build_s_max": float(max(r["build_s"] for r in res["rows"])),
         "moved_roots": sum(r["offset_m"] > 0 for r in res["rows"]),
+        "truth_in_gt": float(np.mean([r["truth_in_gt"] for r in res["rows"]])),
         "by_eps": {},
     }
     ni = NS.index(res["n"]) if res["n"] in NS else None
@@ -165,7 +167,8 @@ def main(argv: list[str] | None = None) -> None:
             f"[{s['size_min']}, {s['size_max']}] build median {s['build_s_median']:.2f}s max "
             f"{s['build_s_max']:.2f}s member {b['member_mean']:.3f}/{b['member_median']:.3f} "
             f"cv {b['cv_mean']:.3f} rand64 {b['random64_mean']:.3f} oracle@N min "
-            f"{b['oracle_at_n_min']:.3f} mean {b['oracle_at_n_mean']:.3f}"
+            f"{b['oracle_at_n_min']:.3f} mean {b['oracle_at_n_mean']:.3f} truth in Γ* "
+            f"{s['truth_in_gt']:.2f}"
         )
     print(f"total {time.perf_counter() - t0:.0f}s")
 

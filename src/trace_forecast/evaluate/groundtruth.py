@@ -26,13 +26,10 @@ keyed by scenario id + spec hash + rounded estimate + lattice; loaded with ``all
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,9 +38,7 @@ from ..core import StateEstimate
 from ..scenario.scenario import Limits, Scenario
 from ..scenario.schema import LatticeSpec
 from ..sim.kinematics import wrap_angle
-
-CODE_VERSION = 1  # bump when the enumeration changes: old cache entries then miss
-_ROUND = 4  # decimals the estimate is rounded to in the cache key (0.1 mm, 0.1 mrad)
+from ._cache import _load, _rounded, _save, _spec_hash, cache_root, config_hash
 
 
 @dataclass(frozen=True)
@@ -87,30 +82,7 @@ class GroundTruth:
         return len(self)
 
 
-class _KinematicsOnlyWorld:
-    """Fallback F while :mod:`trace_forecast.world.model` is unavailable: speed limits and the map
-    bounds only (every lattice child already obeys the kinematic limits by construction)."""
-
-    def __init__(self, sc: Scenario) -> None:
-        self.bounds = sc.bounds
-
-    def feasible_mask(self, batch: np.ndarray, t0_s: float) -> tuple[np.ndarray, np.ndarray]:
-        x0, y0, x1, y1 = self.bounds
-        bad = (
-            (batch[..., 0] < x0)
-            | (batch[..., 0] > x1)
-            | (batch[..., 1] < y0)
-            | (batch[..., 1] > y1)
-        )
-        first = np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
-        return first < 0, first
-
-
 _WORLDS: dict[str, Any] = {}
-
-
-def _spec_hash(sc: Scenario) -> str:
-    return hashlib.sha256(sc.spec.model_dump_json().encode()).hexdigest()
 
 
 def default_world(sc: Scenario) -> Any:
@@ -121,6 +93,19 @@ def default_world(sc: Scenario) -> Any:
 
         _WORLDS[key] = WorldModel(sc)
     return _WORLDS[key]
+
+
+def _is_standard_world(world: Any, sc: Scenario) -> bool:
+    """True for a default-configured WorldModel of this very spec: its Γ* is the cached one."""
+    from ..world.model import WorldConfig, WorldModel
+
+    own = getattr(world, "scenario", None)
+    return (
+        isinstance(world, WorldModel)
+        and own is not None
+        and world.config == WorldConfig()
+        and _spec_hash(own) == _spec_hash(sc)
+    )
 
 
 def _spread(center: float, sigma: float, n: int) -> np.ndarray:
@@ -305,66 +290,6 @@ def enumerate_lattice(
     return np.ascontiguousarray(prefix), root_idx, tuple(sizes)
 
 
-# --- cache -----------------------------------------------------------------------------------
-
-
-def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
-    """Where Γ* entries live: ``cache_dir``, else ``$TRACE_FORECAST_CACHE``, else ~/.cache."""
-    if cache_dir is not None:
-        return Path(cache_dir)
-    env = os.environ.get("TRACE_FORECAST_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "trace-forecast"
-
-
-def config_hash(sc: Scenario, estimate: StateEstimate) -> str:
-    """Cache key of Γ* for this scenario spec, (rounded) estimate and lattice."""
-    st = np.asarray(estimate.state, dtype=float)[:4]
-    doc = {
-        "id": sc.id,
-        "spec": _spec_hash(sc),
-        "t_s": round(float(estimate.t_s), _ROUND),
-        "state": [round(float(c), _ROUND) + 0.0 for c in st],
-        "sigmas": [
-            round(float(estimate.position_sigma_m), _ROUND),
-            round(float(estimate.heading_sigma_rad), _ROUND),
-            round(float(estimate.speed_sigma_mps), _ROUND),
-        ],
-        "lattice": sc.spec.evaluation.lattice.model_dump(mode="json"),
-        "code": CODE_VERSION,
-    }
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
-
-
-def _rounded(estimate: StateEstimate) -> StateEstimate:
-    """The estimate the cache key stands for, so a hit and a miss enumerate from the same state."""
-    st = np.round(np.asarray(estimate.state, dtype=float)[:4], _ROUND)
-    return StateEstimate(
-        t_s=round(float(estimate.t_s), _ROUND),
-        state=st,
-        position_sigma_m=round(float(estimate.position_sigma_m), _ROUND),
-        heading_sigma_rad=round(float(estimate.heading_sigma_rad), _ROUND),
-        speed_sigma_mps=round(float(estimate.speed_sigma_mps), _ROUND),
-    )
-
-
-def _load(path: Path, key: str) -> dict[str, np.ndarray] | None:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError):
-        return None  # missing or corrupt: recompute
-    if str(data.get("config_hash", "")) != key:
-        return None
-    return data
-
-
-def _save(path: Path, **arrays: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)  # atomic: a concurrent reader never sees a half-written file
-
-
 def ground_truth(
     scenario: Scenario,
     estimate: StateEstimate,
@@ -382,8 +307,9 @@ def ground_truth(
             (the rolling horizon of docs/decisions.md).
         cache_dir: cache folder (default ``$TRACE_FORECAST_CACHE`` or ``~/.cache/trace-forecast``).
         world: anything with ``feasible_mask(batch, t0_s) -> (feasible (B,), first_step (B,))``;
-            default the scenario's :class:`~trace_forecast.world.model.WorldModel`. A custom world
-            is not part of the cache key, so it bypasses the cache.
+            default the scenario's :class:`~trace_forecast.world.model.WorldModel`. Anything but a
+            default-configured WorldModel of the same spec is not part of the cache key, so it
+            bypasses the cache.
         use_cache: False to always enumerate (nothing is read or written).
         progress: called ``(level, n_levels, surviving_nodes)`` after each BFS level.
     """
@@ -391,7 +317,7 @@ def ground_truth(
     ev = scenario.spec.evaluation
     est = _rounded(estimate)
     key = config_hash(scenario, est)
-    cacheable = use_cache and world is None
+    cacheable = use_cache and (world is None or _is_standard_world(world, scenario))
     path = cache_root(cache_dir) / "groundtruth" / f"{scenario.id}-{key}.npz"
     if cacheable and (data := _load(path, key)) is not None:
         return GroundTruth(

@@ -47,12 +47,42 @@ def _check_eps(epsilon_m: float) -> float:
     return e
 
 
+def _scan(q: np.ndarray, r: np.ndarray, eps: float, *, first_only: bool) -> np.ndarray:
+    order, skeys, cell, ix0, iy0, ny = K.grid_index(r[:, -1] if len(r) else np.zeros((0, 2)), eps)
+    ref_t = K.sorted_refs(r, order) if len(r) else np.zeros((q.shape[1], 2, 0))
+    return K.first_cover_index(
+        q, ref_t, order, skeys, cell, ix0, iy0, ny, eps * eps, first_only, K.check_order(q.shape[1])
+    )
+
+
+def neighbours(
+    queries: np.ndarray, refs: np.ndarray, epsilon_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """CSR ``(indptr (Q+1,), indices)``: for each query, the references within ε."""
+    q, r = _pair(queries, refs)
+    eps = _check_eps(epsilon_m)
+    if len(r) == 0:
+        return np.zeros(len(q) + 1, np.int64), np.zeros(0, np.int64)
+    order, skeys, cell, ix0, iy0, ny = K.grid_index(r[:, -1], eps)
+    return K.neighbour_lists(
+        q,
+        K.sorted_refs(r, order),
+        order,
+        skeys,
+        cell,
+        ix0,
+        iy0,
+        ny,
+        eps * eps,
+        K.check_order(q.shape[1]),
+    )
+
+
 def first_cover_index(queries: np.ndarray, refs: np.ndarray, epsilon_m: float) -> np.ndarray:
     """For each query trajectory, the smallest index of a reference within ε (−1 where none)."""
     q, r = _pair(queries, refs)
     eps = _check_eps(epsilon_m)
-    grid = K.grid_index(r[:, -1], eps) if len(r) else K.grid_index(np.zeros((0, 2)), eps)
-    return K.first_cover_index(q, r, *grid, eps * eps, False)
+    return _scan(q, r, eps, first_only=False)
 
 
 def covered_mask(
@@ -80,8 +110,7 @@ def covered_mask(
         h = np.ascontiguousarray(h[fm])
     if len(g) == 0 or len(h) == 0:
         return np.zeros(len(g), dtype=bool)
-    grid = K.grid_index(h[:, -1], eps)
-    return K.first_cover_index(g, h, *grid, eps * eps, True) >= 0
+    return _scan(g, h, eps, first_only=True) >= 0
 
 
 def coverage(
@@ -100,8 +129,7 @@ def coverage(
 
 def _greedy_on(s: np.ndarray, n: int, eps: float) -> list[int]:
     """Lazy greedy set cover of ``s (m, T, 2)`` by its own members: up to ``n`` picks (indices)."""
-    grid = K.grid_index(s[:, -1], eps)
-    indptr, nbrs = K.neighbour_lists(s, s, *grid, eps * eps)
+    indptr, nbrs = neighbours(s, s, eps)
     covered = np.zeros(len(s), dtype=bool)
     # Lazy greedy: gains only shrink as more is covered, so a stale gain is an upper bound; pop,
     # refresh, and take it if it still beats the next best. Ties go to the smallest index.

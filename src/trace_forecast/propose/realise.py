@@ -9,7 +9,8 @@ answer would be rejected for rounding alone (measured with the script in docs/vl
 
 So the sketch is *followed*: from the node's state, each step is one arc of the kinematic model
 (``sim.kinematics.arc_step``) steering by pure pursuit toward the sketch point ``lookahead_steps``
-ahead, with acceleration toward the sketch's own speed at the next waypoint. Two followers run:
+ahead, with acceleration toward the sketch's own speed at the next waypoint plus half the
+along-track lag behind the current sketch point per step. Two followers run:
 
 * with the target's true limits: if it stays within ``follow_tol_m`` of every sketch point (by
   default half a body length), the sketch was realisable and this is the result (feasible
@@ -27,6 +28,7 @@ from ..scenario.scenario import Limits
 from ..sim.kinematics import arc_step, derive_states, wrap_angle
 
 LOOKAHEAD_STEPS = 3  # measured: 2 zig-zags on rounding noise, 4 cuts corners more (docs/vlm.md)
+LAG_GAIN = 0.5  # fraction of the along-track lag made up per step (0.3 and 0 measured worse)
 _NO_LIMITS = Limits(
     max_speed_mps=1e9,
     min_speed_mps=0.0,
@@ -52,7 +54,11 @@ def follow(
         alpha = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - s[:, 2])
         # Curvature of the arc through the lookahead point; none when already on it.
         kappa = np.where(dist > 1e-6, 2.0 * np.sin(alpha) / np.maximum(dist, 1e-6), 0.0)
-        accel = (v_ref[:, k + 1] - s[:, 3]) / dt_s
+        # Speed: the sketch's own speed, plus a correction of the along-track lag behind the
+        # sketch point (without it, clipped noise accumulates into metres of lag).
+        e = xy[:, k] - s[:, :2]
+        lag = e[:, 0] * np.cos(s[:, 2]) + e[:, 1] * np.sin(s[:, 2])
+        accel = (v_ref[:, k + 1] + LAG_GAIN * lag / dt_s - s[:, 3]) / dt_s
         out[:, k + 1] = arc_step(s, accel, kappa, dt_s, limits)
     return out
 

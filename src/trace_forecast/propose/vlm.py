@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 
 from ..core import Proposal, ProposalRequest, Usage
-from ..errors import BackendError
+from ..errors import BackendError, TraceError
 from .budget import RunBudget, cost_usd, estimate_tokens
 from .cache import CachedAnswer, ResponseCache, cache_key, public_url, request_key, sha256_hex
-from .context import cached_request_png
+from .image import cached_request_png
 from .parse import ANSWER_SCHEMA, parse_for_request
 from .retry import (
     RETRYABLE_STATUS,
@@ -46,6 +46,24 @@ from .transcript import Transcript, render_messages
 log = logging.getLogger(__name__)
 
 DUMMY_KEY = "sk-no-key-needed"  # local servers (vLLM, Ollama, ...) accept any key
+
+
+@dataclass(frozen=True)
+class Call:
+    """What one model call sends (the same for every attempt of it)."""
+
+    system: str
+    user: str
+    png: bytes | None
+    seed: int
+    max_output_tokens: int
+
+
+def output_cap(k: int, n_waypoints: int) -> int:
+    """Output tokens an answer of ``k`` trajectories needs: ~10 per ``[x, y]`` pair, a label each
+    and a rationale, with 25 % headroom; within [2048, 16384] (16384: gpt-4o's ceiling)."""
+    need = 1.25 * (k * (10 * n_waypoints + 30) + 400)
+    return int(min(16384, max(2048, need)))
 
 
 @dataclass(frozen=True)
@@ -74,7 +92,8 @@ class VLMProposer:
         client: an SDK client to use instead of creating one (tests, custom transports).
         seed: added to ``request.seed`` and sent to servers that honour it.
         temperature: sampling temperature (``None``: not sent; reasoning models want that).
-        max_output_tokens: output cap per call.
+        max_output_tokens: output cap per call; ``None`` sizes it to the request
+            (:func:`output_cap`: 64 trajectories of 31 waypoints need ~16k tokens).
         image: send the rendered map image (turn off for text-only models).
     """
 
@@ -97,7 +116,7 @@ class VLMProposer:
         client: Any = None,
         seed: int = 0,
         temperature: float | None = 0.7,
-        max_output_tokens: int = 4096,
+        max_output_tokens: int | None = None,
         image: bool = True,
         retry_base_delay_s: float = 0.5,
         max_consecutive_failures: int = 3,
@@ -113,7 +132,7 @@ class VLMProposer:
         self.retry = RetryPolicy(max_retries=max_retries, base_delay_s=retry_base_delay_s)
         self.seed = int(seed)
         self.temperature = None if temperature is None else float(temperature)
-        self.max_output_tokens = int(max_output_tokens)
+        self.max_output_tokens = None if max_output_tokens is None else int(max_output_tokens)
         self.image = bool(image)
         self.max_consecutive_failures = int(max_consecutive_failures)
         self._client = client
@@ -128,9 +147,7 @@ class VLMProposer:
     def _create_client(self) -> Any:
         raise NotImplementedError
 
-    def _complete(
-        self, system: str, user: str, png: bytes | None, use_schema: bool, seed: int
-    ) -> RawAnswer:
+    def _complete(self, call: Call, use_schema: bool) -> RawAnswer:
         """Send one attempt (no retries); raise the SDK's exception on failure."""
         raise NotImplementedError
 
@@ -165,6 +182,8 @@ class VLMProposer:
         return base64.b64encode(png).decode("ascii")
 
     def _classify(self, e: BaseException) -> RetryDecision:
+        if isinstance(e, TraceError):  # no key, missing SDK: retrying cannot help
+            return RetryDecision(False, None, "config")
         status = getattr(e, "status_code", None)
         if isinstance(status, int):
             headers = getattr(getattr(e, "response", None), "headers", None)
@@ -177,17 +196,17 @@ class VLMProposer:
             return RetryDecision(True, None, "connection")
         return RetryDecision(False, None, "error")
 
-    def _attempt(self, system: str, user: str, png: bytes | None, seed: int) -> RawAnswer:
+    def _attempt(self, call: Call) -> RawAnswer:
         if self._use_schema:
             try:
-                return self._complete(system, user, png, True, seed)
+                return self._complete(call, True)
             except Exception as e:
                 if getattr(e, "status_code", None) != 400:
                     raise
                 # Many local servers reject structured output; remember and ask in plain text.
                 log.warning("%s rejected structured output (400); using plain JSON", self.name)
                 self._use_schema = False
-        return self._complete(system, user, png, False, seed)
+        return self._complete(call, False)
 
     def _record(self, **fields: Any) -> None:
         if self.transcript is not None:
@@ -203,6 +222,8 @@ class VLMProposer:
         img_sha = sha256_hex(png) if png is not None else None
         seed = self.seed + int(request.seed)
         rkey = request_key(pname, pversion, system, user, seed)
+        cap = self.max_output_tokens or output_cap(request.k, request.horizon_steps + 1)
+        call = Call(system, user, png, seed, cap)
         key = cache_key(
             model=self.model,
             base_url=self.base_url,
@@ -214,7 +235,7 @@ class VLMProposer:
             temperature=self.temperature,
             seed=seed,
             schema=ANSWER_SCHEMA,
-            max_output_tokens=self.max_output_tokens,
+            max_output_tokens=cap,
         )
         record = {
             "prompt": {"name": pname, "version": pversion},
@@ -229,7 +250,7 @@ class VLMProposer:
             "image_sha256": img_sha,
         }
         reserved = estimate_tokens(system + user, 1 if png is not None else 0)
-        reserved += self.max_output_tokens
+        reserved += cap
         if self.budget is not None:
             self.budget.reserve(reserved)  # raises BudgetExceeded before anything is sent
         t_start = time.perf_counter()
@@ -241,7 +262,7 @@ class VLMProposer:
             try:
                 with self._slots:
                     raw = call_with_retries(
-                        lambda: self._attempt(system, user, png, seed),
+                        lambda: self._attempt(call),
                         self._classify,
                         self.retry,
                         rng=self._rng,
@@ -295,7 +316,7 @@ class VLMProposer:
             latency_s=latency,
             cache_hit=False,
         )
-        if isinstance(e, BackendError):
+        if isinstance(e, TraceError):  # our own (no key, missing SDK): already says how to fix it
             raise e
         if not d.retry:
             raise BackendError(

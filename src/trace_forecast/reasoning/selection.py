@@ -12,10 +12,16 @@ from __future__ import annotations
 import numpy as np
 
 
+def _max_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # Squared distances, maximised before the square root: the root of the max is the max of roots.
+    dx = a[:, None, :, 0] - b[None, :, :, 0]
+    dy = a[:, None, :, 1] - b[None, :, :, 1]
+    return (dx * dx + dy * dy).max(-1)
+
+
 def max_waypoint_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a (A, T, >=2)``, ``b (B, T, >=2)`` → ``(A, B)`` max over t of the position distance [m]."""
-    d = a[:, None, :, :2] - b[None, :, :, :2]
-    return np.sqrt((d**2).sum(-1)).max(-1)
+    return np.sqrt(_max_sq(np.asarray(a, float), np.asarray(b, float)))
 
 
 def farthest_point(traj: np.ndarray, n: int, first: int = 0) -> np.ndarray:
@@ -28,13 +34,14 @@ def farthest_point(traj: np.ndarray, n: int, first: int = 0) -> np.ndarray:
         return np.arange(m)
     if n <= 0:
         return np.zeros(0, int)
+    xy = np.ascontiguousarray(np.asarray(traj, float)[..., :2])
     picked = [first]
-    mind = max_waypoint_distance(traj, traj[first : first + 1])[:, 0]
+    mind = _max_sq(xy, xy[first : first + 1])[:, 0]
     mind[first] = -1.0
     for _ in range(n - 1):
         j = int(np.argmax(mind))
         picked.append(j)
-        mind = np.minimum(mind, max_waypoint_distance(traj, traj[j : j + 1])[:, 0])
+        np.minimum(mind, _max_sq(xy, xy[j : j + 1])[:, 0], out=mind)
         mind[picked] = -1.0
     return np.asarray(picked, int)
 

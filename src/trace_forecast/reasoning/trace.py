@@ -24,7 +24,7 @@ import numpy as np
 
 from ..core import FeedbackExample, FeedbackMemory
 from .base import UpdateContext, UpdateResult, controls_of
-from .selection import farthest_point, max_waypoint_distance
+from .selection import farthest_point
 from .tot import ToT
 
 _PER_LEVEL = 2  # memory examples of each kind added per level: keeps prompts small
@@ -129,12 +129,11 @@ class TRACE(ToT):
         ex["cf_generated"] += len(cf)
         ex["cf_accepted"] += len(acc)
         if len(acc):
-            good = children[feasible]
-            if len(good):
-                dmin = max_waypoint_distance(acc, good).min(axis=1)
-            else:
-                dmin = np.full(len(acc), np.inf)
-            edge = acc[dmin > eps]
+            # Edge case: no feasible generator child within ε (the coverage criterion; the
+            # metrics' grid-indexed kernel, not Γ*).
+            from ..evaluate.metrics import covered_mask
+
+            edge = acc[~covered_mask(acc, children, eps, feasible)]
             ex["edge_cases"] += len(edge)
             for i in farthest_point(edge, min(_PER_LEVEL, len(edge))) if len(edge) else []:
                 self.memory.add(

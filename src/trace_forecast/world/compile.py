@@ -9,10 +9,11 @@ Geometry layers become convex parts:
   touches none of these parts and its centre is inside the box (the box edge strip is complement, so a
   footprint poking out of the box always touches a part).
 
-A uniform grid over the box lists, for every cell, the parts that intersect the cell grown by the
-footprint circumradius (found exactly with an STRtree, so the list is small). A footprint centred in
-a cell lies within its circumradius of the centre, so it can only touch parts the cell lists. Cells
-covered by a layer are flagged "full": any footprint centred there touches that layer.
+A uniform grid over the box lists, for every cell, the parts that a separating-axis test cannot
+separate from the cell grown by the footprint circumradius (a small superset of the parts within
+reach). A footprint centred in a cell lies within its circumradius of the centre, so it can only
+touch parts the cell lists. Cells a single part covers are flagged "full": any footprint centred
+there touches that part's layer. All in numpy, about 5-60 ms per map.
 
 Lanes become segment arrays with their own grid (a segment is listed in the cells its half-width
 capsule can reach), used for the point-in-lane tests of the road and channel rules.
@@ -32,7 +33,7 @@ from ..scenario.scenario import Lane, Scenario
 
 # Layer indices; the kernels set map.* reason bits from them.
 LAYER_OFFROAD, LAYER_COLLISION, LAYER_RESTRICTED = 0, 1, 2
-_MAX_CELLS = 250_000  # keeps compile time and memory small (about 0.1-0.3 s per map)
+_MAX_CELLS = 250_000  # bounds compile time and memory (a few MB)
 
 
 @dataclass(frozen=True)

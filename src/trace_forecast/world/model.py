@@ -71,9 +71,10 @@ class WorldModel:
                 rules.max_contraflow_s,
             ]
         )
-        if not (rules.contraflow_enabled or rules.r9_enabled) and not np.isfinite(
-            self._lanes.lane_speed
-        ).any():
+        if (
+            not (rules.contraflow_enabled or rules.r9_enabled)
+            and not np.isfinite(self._lanes.lane_speed).any()
+        ):
             self._lanes = compile_lanes([], self._map)  # nothing reads lanes: skip their cost
         self._kp = np.array(
             [
@@ -174,6 +175,7 @@ class WorldModel:
         )  # fmt: skip
         if observations:
             ob_bits, ob_first = self._observation_check(traj, float(t0_s), observations)
+            ob_bits[(bits & _bit("parse.invalid")) != 0] = 0  # nothing else is judged there
             bits |= ob_bits
             first = np.where(ob_bits != 0, np.minimum(first, ob_first), first)
         first = np.where(bits == 0, -1, first)

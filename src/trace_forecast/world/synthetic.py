@@ -74,5 +74,8 @@ def random_rects(n: int, size_m: float, seed: int, min_m: float = 2.0, max_m: fl
 def rect_map_scenario(n_rects: int = 50, size_m: float = 200.0, seed: int = 0) -> Scenario:
     """The benchmark map: ``size_m`` square, ``n_rects`` rotated rectangles, car limits."""
     spec = base_spec("road")
-    spec["map"] = {"bounds": [0.0, 0.0, size_m, size_m], "obstacles": random_rects(n_rects, size_m, seed)}
+    spec["map"] = {
+        "bounds": [0.0, 0.0, size_m, size_m],
+        "obstacles": random_rects(n_rects, size_m, seed),
+    }
     return make(spec)

@@ -13,7 +13,7 @@ from typing import Any
 
 from ...errors import require
 from ..parse import ANSWER_SCHEMA
-from ..vlm import RawAnswer, VLMProposer
+from ..vlm import Call, RawAnswer, VLMProposer
 
 TOOL_NAME = "submit_trajectories"
 
@@ -41,22 +41,24 @@ class AnthropicProposer(VLMProposer):
     def _connection_types(self) -> tuple[type[BaseException], ...]:
         return (self._sdk().APIConnectionError, ConnectionError)
 
-    def _complete(
-        self, system: str, user: str, png: bytes | None, use_schema: bool, seed: int
-    ) -> RawAnswer:
+    def _complete(self, call: Call, use_schema: bool) -> RawAnswer:
         content: list[dict[str, Any]] = []
-        if png is not None:
+        if call.png is not None:
             content.append(
                 {
                     "type": "image",
-                    "source": {"type": "base64", "media_type": "image/png", "data": self._b64(png)},
+                    "source": {
+                        "type": "base64",
+                        "media_type": "image/png",
+                        "data": self._b64(call.png),
+                    },
                 }
             )
-        content.append({"type": "text", "text": user})
+        content.append({"type": "text", "text": call.user})
         kwargs: dict[str, Any] = {
             "model": self.model,
-            "max_tokens": self.max_output_tokens,
-            "system": system,
+            "max_tokens": call.max_output_tokens,
+            "system": call.system,
             "messages": [{"role": "user", "content": content}],
         }
         if use_schema:

@@ -12,7 +12,7 @@ from urllib.parse import urlparse
 
 from ...errors import require
 from ..parse import ANSWER_SCHEMA
-from ..vlm import RawAnswer, VLMProposer
+from ..vlm import Call, RawAnswer, VLMProposer
 
 
 class OpenAICompatProposer(VLMProposer):
@@ -41,24 +41,22 @@ class OpenAICompatProposer(VLMProposer):
     def _hosted(self) -> bool:
         return self.base_url is None or urlparse(self.base_url).hostname == "api.openai.com"
 
-    def _complete(
-        self, system: str, user: str, png: bytes | None, use_schema: bool, seed: int
-    ) -> RawAnswer:
-        content: list[dict[str, Any]] = [{"type": "text", "text": user}]
-        if png is not None:
-            url = "data:image/png;base64," + self._b64(png)
+    def _complete(self, call: Call, use_schema: bool) -> RawAnswer:
+        content: list[dict[str, Any]] = [{"type": "text", "text": call.user}]
+        if call.png is not None:
+            url = "data:image/png;base64," + self._b64(call.png)
             content.append({"type": "image_url", "image_url": {"url": url}})
         kwargs: dict[str, Any] = {
             "model": self.model,
             "messages": [
-                {"role": "system", "content": system},
+                {"role": "system", "content": call.system},
                 {"role": "user", "content": content},
             ],
-            "seed": seed,
+            "seed": call.seed,
         }
         # The hosted API wants max_completion_tokens (reasoning models reject max_tokens);
         # self-hosted servers mostly know only max_tokens.
-        kwargs["max_completion_tokens" if self._hosted() else "max_tokens"] = self.max_output_tokens
+        kwargs["max_completion_tokens" if self._hosted() else "max_tokens"] = call.max_output_tokens
         if self.temperature is not None:
             kwargs["temperature"] = self.temperature
         if use_schema:

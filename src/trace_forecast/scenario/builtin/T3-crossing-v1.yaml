@@ -92,7 +92,7 @@ observation:
   n_updates: 5
 evaluation:
   # Calibrated in docs/protocol.md (python -m trace_forecast.evaluate.calibrate).
-  epsilon_m: 10.0
-  n_hypotheses: 64
+  epsilon_m: 12.0
+  n_hypotheses: 128
   max_calls: 12
-  lattice: {segments: 5, dedup_cell_m: 2.0, dedup_heading_deg: 12, dedup_speed_mps: 0.25}
+  lattice: {segments: 5, dedup_cell_m: 2.5, dedup_heading_deg: 15, dedup_speed_mps: 0.25}

@@ -112,6 +112,12 @@ observation:
 evaluation:
   # Calibrated in docs/protocol.md (python -m trace_forecast.evaluate.calibrate).
   epsilon_m: 4.0
-  n_hypotheses: 64
+  n_hypotheses: 128
   max_calls: 12
-  lattice: {segments: 5, dedup_cell_m: 1.0, dedup_heading_deg: 5, dedup_speed_mps: 1.0}
+  lattice:
+    segments: 5
+    # Fine levels near 0: lane keeping needs corrections of a few hundredths of a radian.
+    curvature_levels: [-1.0, -0.3, -0.1, 0.0, 0.1, 0.3, 1.0]
+    dedup_cell_m: 1.0
+    dedup_heading_deg: 5
+    dedup_speed_mps: 1.0

@@ -1,0 +1,78 @@
+"""Verified alternatives for training: what the critic's heads should learn to reach in one pass.
+
+For every training parent, random control-space perturbations at several scales (the evaluation
+baseline's generator) are judged by the exact world model of the *training variant*; of the
+accepted ones farther than ε from the parent, up to K are chosen by farthest-point sampling. The
+fit term of the loss pulls the nearest head onto each (a set loss: heads are not tied to targets).
+This distils "perturb at random and filter with F" into one forward pass; L_feas and L_div still
+shape everything the targets do not pin down. Without the world model installed there are no
+targets and the fit term is off.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SIGMAS = (0.02, 0.05, 0.15, 0.5, 1.0)
+
+
+def _farthest(alts_xy: np.ndarray, parent_xy: np.ndarray, ok: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy farthest-point choice per parent. ``alts_xy (n, A, T, 2)``, ``ok (n, A)`` →
+    indices ``(n, k)`` and validity ``(n, k)``."""
+    n, A = ok.shape
+    d_par = np.linalg.norm(alts_xy - parent_xy[:, None], axis=-1).max(-1)  # (n, A)
+    diff = alts_xy[:, :, None] - alts_xy[:, None]
+    d_aa = np.sqrt((diff * diff).sum(-1)).max(-1)  # (n, A, A)
+    nearest = np.where(ok, d_par, -np.inf)
+    idx = np.zeros((n, k), dtype=int)
+    valid = np.zeros((n, k), dtype=bool)
+    rows = np.arange(n)
+    for j in range(k):  # k is small; vectorised over parents
+        pick = nearest.argmax(1)
+        good = np.isfinite(nearest[rows, pick]) & (nearest[rows, pick] > 0)
+        idx[:, j], valid[:, j] = pick, good
+        nearest = np.minimum(nearest, np.where(ok, d_aa[rows, pick], -np.inf))
+        nearest[rows, pick] = -np.inf
+    return idx, valid
+
+
+def alternative_targets(vd, k: int, rng: np.random.Generator, per_sigma: int = 12, chunk: int = 32):
+    """``(targets (N, k, T, 2) float32, mask (N, k) bool)`` for ``vd``'s parents, or None without
+    the world model."""
+    try:
+        from ..world.model import WorldModel
+    except ImportError:
+        return None
+    from .evaluate import random_counterfactuals
+
+    sc = vd.scenario
+    wm = WorldModel(sc)
+    eps = float(sc.spec.evaluation.epsilon_m)
+    N, T, _ = vd.parents.shape
+    targets = np.zeros((N, k, T, 2), dtype=np.float32)
+    mask = np.zeros((N, k), dtype=bool)
+    for t0 in np.unique(vd.t0_s):
+        ids = np.flatnonzero(vd.t0_s == t0)
+        for s in range(0, len(ids), chunk):
+            sub = ids[s : s + chunk]
+            par = vd.parents[sub]
+            alts = np.concatenate(
+                [random_counterfactuals(sc, par, per_sigma, rng, sig) for sig in SIGMAS], axis=1
+            )  # (n, A, T, 4)
+            n, A = alts.shape[:2]
+            ok = np.asarray(wm.check(alts.reshape(n * A, T, 4), t0_s=float(t0)).feasible).reshape(n, A)
+            far = np.linalg.norm(alts[..., :2] - par[:, None, :, :2], axis=-1).max(-1) > eps
+            idx, valid = _farthest(alts[..., :2], par[..., :2], ok & far, k)
+            targets[sub] = np.take_along_axis(alts[..., :2], idx[:, :, None, None], axis=1)
+            mask[sub] = valid
+    return targets, mask
+
+
+def fit_loss(children_xy, targets_xy, mask, scale_m: float):
+    """Mean over valid targets of the nearest head's mean distance / ``scale_m`` (torch)."""
+    import torch
+
+    d = torch.linalg.norm(targets_xy[:, :, None] - children_xy[:, None], dim=-1).mean(-1)  # (B, Kt, K)
+    dmin = d.amin(-1)
+    m = mask.to(dmin.dtype)
+    return (dmin / scale_m * m).sum() / torch.clamp(m.sum(), min=1.0)

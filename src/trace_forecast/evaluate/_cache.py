@@ -1,0 +1,83 @@
+"""The on-disk cache of Γ* (see :func:`trace_forecast.evaluate.groundtruth.ground_truth`).
+
+Entries are ``.npz`` files under ``cache_dir``, ``$TRACE_FORECAST_CACHE`` or
+``~/.cache/trace-forecast``, keyed by scenario id + spec hash + rounded estimate + lattice + code
+version; read with ``allow_pickle=False``, written atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core import StateEstimate
+from ..scenario.scenario import Scenario
+
+CODE_VERSION = 1  # bump when the enumeration changes: old cache entries then miss
+_ROUND = 4  # decimals the estimate is rounded to in the cache key (0.1 mm, 0.1 mrad)
+
+
+def _spec_hash(sc: Scenario) -> str:
+    return hashlib.sha256(sc.spec.model_dump_json().encode()).hexdigest()
+
+
+def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:
+    """Where Γ* entries live: ``cache_dir``, else ``$TRACE_FORECAST_CACHE``, else ~/.cache."""
+    if cache_dir is not None:
+        return Path(cache_dir)
+    env = os.environ.get("TRACE_FORECAST_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "trace-forecast"
+
+
+def config_hash(sc: Scenario, estimate: StateEstimate) -> str:
+    """Cache key of Γ* for this scenario spec, (rounded) estimate and lattice."""
+    st = np.asarray(estimate.state, dtype=float)[:4]
+    doc = {
+        "id": sc.id,
+        "spec": _spec_hash(sc),
+        "t_s": round(float(estimate.t_s), _ROUND),
+        "state": [round(float(c), _ROUND) + 0.0 for c in st],
+        "sigmas": [
+            round(float(estimate.position_sigma_m), _ROUND),
+            round(float(estimate.heading_sigma_rad), _ROUND),
+            round(float(estimate.speed_sigma_mps), _ROUND),
+        ],
+        "lattice": sc.spec.evaluation.lattice.model_dump(mode="json"),
+        "code": CODE_VERSION,
+    }
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def _rounded(estimate: StateEstimate) -> StateEstimate:
+    """The estimate the cache key stands for, so a hit and a miss enumerate from the same state."""
+    st = np.round(np.asarray(estimate.state, dtype=float)[:4], _ROUND)
+    return StateEstimate(
+        t_s=round(float(estimate.t_s), _ROUND),
+        state=st,
+        position_sigma_m=round(float(estimate.position_sigma_m), _ROUND),
+        heading_sigma_rad=round(float(estimate.heading_sigma_rad), _ROUND),
+        speed_sigma_mps=round(float(estimate.speed_sigma_mps), _ROUND),
+    )
+
+
+def _load(path: Path, key: str) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError):
+        return None  # missing or corrupt: recompute
+    if str(data.get("config_hash", "")) != key:
+        return None
+    return data
+
+
+def _save(path: Path, **arrays: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)  # atomic: a concurrent reader never sees a half-written file
