@@ -17,7 +17,7 @@ app.add_typer(critic_app, name="critic")
 
 @critic_app.command("train")
 def train(
-    steps: int = typer.Option(1500, help="optimiser steps"),
+    steps: int = typer.Option(2000, help="optimiser steps"),
     seed: int = typer.Option(0, help="seed of the data and the initialisation"),
     out: Path = typer.Option(Path("critic-run"), "--out", help="checkpoint directory"),
     resume: bool = typer.Option(False, help="continue from DIR/train_state.pt"),

@@ -2,7 +2,8 @@
 
 For every training parent, random control-space perturbations at several scales (the evaluation
 baseline's generator) are judged by the exact world model of the *training variant*; of the
-accepted ones farther than ε from the parent, up to K are chosen by farthest-point sampling. The
+accepted ones, up to K are chosen in random order, each at least 2ε from the parent and from the
+others (so each covers its own tube of Γ*). The
 fit term of the loss pulls the nearest head onto each (a set loss: heads are not tied to targets).
 This distils "perturb at random and filter with F" into one forward pass; L_feas and L_div still
 shape everything the targets do not pin down. Without the world model installed there are no
@@ -16,22 +17,30 @@ import numpy as np
 SIGMAS = (0.02, 0.05, 0.15, 0.5, 1.0)
 
 
-def _farthest(alts_xy: np.ndarray, parent_xy: np.ndarray, ok: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Greedy farthest-point choice per parent. ``alts_xy (n, A, T, 2)``, ``ok (n, A)`` →
+def _spread_sample(
+    alts_xy: np.ndarray, parent_xy: np.ndarray, ok: np.ndarray, k: int, min_sep_m: float,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Up to ``k`` accepted alternatives per parent, in random order, each at least ``min_sep_m``
+    from the parent and from those already chosen (Poisson-disk style). Random order keeps the
+    targets where feasible alternatives are common (farthest-point choice picked the extremes of
+    the reachable set, where few Γ* members lie). ``alts_xy (n, A, T, 2)``, ``ok (n, A)`` →
     indices ``(n, k)`` and validity ``(n, k)``."""
     n, A = ok.shape
     d_par = np.linalg.norm(alts_xy - parent_xy[:, None], axis=-1).max(-1)  # (n, A)
     diff = alts_xy[:, :, None] - alts_xy[:, None]
     d_aa = np.sqrt((diff * diff).sum(-1)).max(-1)  # (n, A, A)
     nearest = np.where(ok, d_par, -np.inf)
+    prio = rng.uniform(size=(n, A))
     idx = np.zeros((n, k), dtype=int)
     valid = np.zeros((n, k), dtype=bool)
     rows = np.arange(n)
     for j in range(k):  # k is small; vectorised over parents
-        pick = nearest.argmax(1)
-        good = np.isfinite(nearest[rows, pick]) & (nearest[rows, pick] > 0)
+        cand = nearest >= min_sep_m
+        pick = np.where(cand, prio, -1.0).argmax(1)
+        good = cand[rows, pick]
         idx[:, j], valid[:, j] = pick, good
-        nearest = np.minimum(nearest, np.where(ok, d_aa[rows, pick], -np.inf))
+        nearest = np.minimum(nearest, np.where(good[:, None], d_aa[rows, pick], np.inf))
         nearest[rows, pick] = -np.inf
     return idx, valid
 
@@ -61,8 +70,7 @@ def alternative_targets(vd, k: int, rng: np.random.Generator, per_sigma: int = 1
             )  # (n, A, T, 4)
             n, A = alts.shape[:2]
             ok = np.asarray(wm.check(alts.reshape(n * A, T, 4), t0_s=float(t0)).feasible).reshape(n, A)
-            far = np.linalg.norm(alts[..., :2] - par[:, None, :, :2], axis=-1).max(-1) > eps
-            idx, valid = _farthest(alts[..., :2], par[..., :2], ok & far, k)
+            idx, valid = _spread_sample(alts[..., :2], par[..., :2], ok, k, 2 * eps, rng)
             targets[sub] = np.take_along_axis(alts[..., :2], idx[:, :, None, None], axis=1)
             mask[sub] = valid
     return targets, mask

@@ -117,7 +117,7 @@ def _save_state(path: Path, critic, opt, sched, step: int, history: list[list[fl
 
 
 def train_critic(
-    steps: int = 1500,
+    steps: int = 2000,
     seed: int = 0,
     out_dir: str | Path = "critic-run",
     resume: bool = False,

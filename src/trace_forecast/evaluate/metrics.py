@@ -48,10 +48,27 @@ def _check_eps(epsilon_m: float) -> float:
 
 
 def _scan(q: np.ndarray, r: np.ndarray, eps: float, *, first_only: bool) -> np.ndarray:
-    order, skeys, cell, ix0, iy0, ny = K.grid_index(r[:, -1] if len(r) else np.zeros((0, 2)), eps)
-    ref_t = K.sorted_refs(r, order) if len(r) else np.zeros((q.shape[1], 2, 0))
+    if len(q) == 0 or len(r) == 0:
+        return np.full(len(q), -1, np.int64)
+    order, skeys, cell, ix0, iy0, ny = K.grid_index(r[:, -1], eps)
+    order_t = K.check_order(q.shape[1])
+    qkeys = K.bucket_keys(q, cell, order_t[: K.KEY_WAYPOINTS].copy())
+    qorder = np.argsort(qkeys, kind="stable")
     return K.first_cover_index(
-        q, ref_t, order, skeys, cell, ix0, iy0, ny, eps * eps, first_only, K.check_order(q.shape[1])
+        q,
+        qorder,
+        qkeys[qorder],
+        K.sorted_refs(r, order),
+        order,
+        skeys,
+        cell,
+        ix0,
+        iy0,
+        ny,
+        eps * eps,
+        first_only,
+        order_t,
+        K.MAX_BUCKET,
     )
 
 

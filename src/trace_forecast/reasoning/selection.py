@@ -34,14 +34,25 @@ def farthest_point(traj: np.ndarray, n: int, first: int = 0) -> np.ndarray:
         return np.arange(m)
     if n <= 0:
         return np.zeros(0, int)
-    xy = np.ascontiguousarray(np.asarray(traj, float)[..., :2])
+    # x and y as separate contiguous (M, T) arrays: one pick is then four passes over memory.
+    tr = np.asarray(traj, float)
+    x, y = np.ascontiguousarray(tr[..., 0]), np.ascontiguousarray(tr[..., 1])
+
+    def sq_to(j: int) -> np.ndarray:
+        dx = x - x[j]
+        dx *= dx
+        dy = y - y[j]
+        dy *= dy
+        dx += dy
+        return dx.max(axis=1)
+
     picked = [first]
-    mind = _max_sq(xy, xy[first : first + 1])[:, 0]
+    mind = sq_to(first)
     mind[first] = -1.0
     for _ in range(n - 1):
         j = int(np.argmax(mind))
         picked.append(j)
-        np.minimum(mind, _max_sq(xy, xy[j : j + 1])[:, 0], out=mind)
+        np.minimum(mind, sq_to(j), out=mind)
         mind[picked] = -1.0
     return np.asarray(picked, int)
 

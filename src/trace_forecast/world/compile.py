@@ -58,11 +58,15 @@ class MapArrays:
     cell_start: np.ndarray  # (nx*ny+1,) int64 CSR into cell_items
     cell_items: np.ndarray  # (N,) int64 part indices
     cell_full: np.ndarray  # (nx*ny,) int64 bitmask of layers covering the whole cell
+    cell_axis: np.ndarray  # (N, 4) per cell item: the part's edge that best separates the cell's
+    # centre from it: normal x, y, emax + margin_m, emin - margin_m (the kernels test it first)
+    cell_bit: np.ndarray  # (N,) int64 per cell item: its reason bit, 1 << (5 + layer)
 
 
 @dataclass(frozen=True)
 class LaneArrays:
-    """Lane centre-line segments and their cell lists (same grid as :class:`MapArrays`)."""
+    """Lane centre-line segments and their cell lists, on a grid of their own over the lanes'
+    bounding box (finer than the map's, so most cells lie wholly inside or outside each lane)."""
 
     seg_a: np.ndarray  # (S, 2) [m]
     seg_b: np.ndarray  # (S, 2) [m]
@@ -72,8 +76,15 @@ class LaneArrays:
     lane_dir: np.ndarray  # (L,) int64: +1 forward, -1 backward, 0 both
     lane_channel: np.ndarray  # (L,) int64: 1 for kind == channel
     lane_speed: np.ndarray  # (L,) speed limit [m/s], inf if none
+    box: np.ndarray  # (4,) the lane grid's (xmin, ymin, xmax, ymax) [m]
+    cell_m: float
+    nx: int
+    ny: int
     cell_start: np.ndarray
     cell_items: np.ndarray
+    cell_simple: np.ndarray  # (nx*ny,) int64: 1 where in_items decides membership for the cell
+    in_start: np.ndarray  # (nx*ny+1,) int64 CSR into in_items
+    in_items: np.ndarray  # segments whose lane surely contains every point of a simple cell
 
 
 def _polys(geom) -> list[Polygon]:
@@ -105,9 +116,12 @@ def convex_parts(poly: Polygon) -> list[np.ndarray]:
     return out
 
 
-def _part_cells(ring, normals, emax, box, cell, nx, ny, grow) -> tuple[np.ndarray, np.ndarray]:
+def _part_cells(
+    ring, normals, emax, box, cell, nx, ny, grow
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cells (index ``iy * nx + ix``, as in the kernels) a convex part can touch from a footprint
-    centred in them, and cells the part covers entirely.
+    centred in them, cells the part covers entirely, and per candidate cell the part's edge that
+    best separates it from the cell's centre (the kernels test that edge normal first).
 
     Candidates: the cell grown by ``grow`` on every side is not separated from the part along the
     part's edge normals nor along x / y (a separating-axis test, so a superset of the exact list).
@@ -117,7 +131,8 @@ def _part_cells(ring, normals, emax, box, cell, nx, ny, grow) -> tuple[np.ndarra
     ix0, iy0 = max(lo[0], 0), max(lo[1], 0)
     ix1, iy1 = min(hi[0], nx - 1), min(hi[1], ny - 1)
     if ix0 > ix1 or iy0 > iy1:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
     gx, gy = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1))
     gx, gy = gx.ravel(), gy.ravel()
     half = 0.5 * cell
@@ -129,15 +144,19 @@ def _part_cells(ring, normals, emax, box, cell, nx, ny, grow) -> tuple[np.ndarra
     slack = 1e-9 * (1.0 + np.abs(emax))
     inside = (proj + extent <= emax - slack).all(axis=1)
     idx = (gy * nx + gx).astype(np.int64)
-    return idx[cand], idx[inside]
+    best_edge = np.argmax(proj - emax, axis=1).astype(np.int64)
+    return idx[cand], idx[inside], best_edge[cand]
 
 
-def _csr(n_cells: int, cells: np.ndarray, items: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _csr(
+    n_cells: int, cells: np.ndarray, items: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR lists of ``items`` per cell, and the order that sorted the pairs (for side arrays)."""
     order = np.lexsort((items, cells))
     cells, items = cells[order], items[order]
     start = np.zeros(n_cells + 1, dtype=np.int64)
     np.add.at(start, cells + 1, 1)
-    return np.cumsum(start), items.astype(np.int64)
+    return np.cumsum(start), items.astype(np.int64), order
 
 
 def compile_map(sc: Scenario, margin_m: float, cell_m: float | None = None) -> MapArrays:
@@ -187,17 +206,20 @@ def compile_map(sc: Scenario, margin_m: float, cell_m: float | None = None) -> M
 
     n_cells = nx * ny
     grow = radius + 10 * margin_m + 1e-9 * max(w, h)
-    cells_l, items_l = [], []
+    cells_l, items_l, edges_l = [], [], []
     full = np.zeros(n_cells, dtype=np.int64)
     for i, r in enumerate(rings):
         sl = slice(vstart[i], vstart[i + 1])
-        cand, inside = _part_cells(r, normals[sl], emax[sl], box, cell_m, nx, ny, grow)
+        cand, inside, edge = _part_cells(r, normals[sl], emax[sl], box, cell_m, nx, ny, grow)
         cells_l.append(cand)
         items_l.append(np.full(len(cand), i, dtype=np.int64))
+        edges_l.append(edge + vstart[i])
         full[inside] |= 1 << ring_layer[i]
-    cells = np.concatenate(cells_l) if cells_l else np.zeros(0, dtype=np.int64)
-    items = np.concatenate(items_l) if items_l else np.zeros(0, dtype=np.int64)
-    start, cell_items = _csr(n_cells, cells, items)
+    empty = np.zeros(0, dtype=np.int64)
+    cells = np.concatenate(cells_l) if cells_l else empty
+    items = np.concatenate(items_l) if items_l else empty
+    edges = np.concatenate(edges_l) if edges_l else empty
+    start, cell_items, order = _csr(n_cells, cells, items)
     return MapArrays(
         box=box,
         cell_m=float(cell_m),
@@ -213,11 +235,36 @@ def compile_map(sc: Scenario, margin_m: float, cell_m: float | None = None) -> M
         cell_start=start,
         cell_items=cell_items,
         cell_full=full,
+        cell_axis=np.c_[normals[edges], emax[edges] + margin_m, emin[edges] - margin_m][order],
+        cell_bit=(1 << (5 + np.asarray(ring_layer, dtype=np.int64)[items]))[order],
     )
 
 
+@dataclass(frozen=True)
+class _Grid:
+    box: np.ndarray
+    cell_m: float
+    nx: int
+    ny: int
+
+
+def _lane_grid(seg_a, seg_b, hw, seg_lane, grid: MapArrays) -> _Grid:
+    """A grid over the lanes (within the map's box) with cells of a quarter of the narrowest lane
+    width (at most the map's cell, at most ``_MAX_CELLS`` cells)."""
+    if len(seg_a) == 0:
+        return _Grid(grid.box, grid.cell_m, 1, 1)
+    r = hw[seg_lane][:, None] + 1e-6
+    lo = np.maximum(np.minimum(seg_a, seg_b) - r, grid.box[:2]).min(axis=0)
+    hi = np.minimum(np.maximum(seg_a, seg_b) + r, grid.box[2:]).max(axis=0)
+    box = np.r_[lo, np.maximum(hi, lo + 1e-3)]
+    w, h = box[2] - box[0], box[3] - box[1]
+    cell = min(grid.cell_m, 0.5 * hw.min())
+    cell = max(cell, math.sqrt(w * h / _MAX_CELLS), 1e-3)
+    return _Grid(box, float(cell), math.ceil(w / cell), math.ceil(h / cell))
+
+
 def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
-    """Lane segments and, per cell of ``grid``, the segments whose capsule reaches that cell."""
+    """Lane segments and, per cell of their grid, the segments whose capsule reaches that cell."""
     a, b, lane_of, flags = [], [], [], []
     halfw, direction, channel, speed = [], [], [], []
     for li, lane in enumerate(lanes):
@@ -236,6 +283,7 @@ def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
     seg_b = np.asarray(b, dtype=float).reshape(-1, 2)
     seg_lane = np.asarray(lane_of, dtype=np.int64)
     hw = np.asarray(halfw, dtype=float)
+    grid = _lane_grid(seg_a, seg_b, hw, seg_lane, grid)
     cells_l, items_l = [], []
     cell = grid.cell_m
     for s in range(len(seg_a)):
@@ -254,16 +302,79 @@ def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
         items_l.append(np.full(len(cs), s))
     cells = np.concatenate(cells_l) if cells_l else np.zeros(0, dtype=np.int64)
     items = np.concatenate(items_l) if items_l else np.zeros(0, dtype=np.int64)
-    start, cell_items = _csr(grid.nx * grid.ny, cells.astype(np.int64), items.astype(np.int64))
+    start, cell_items, _ = _csr(grid.nx * grid.ny, cells.astype(np.int64), items.astype(np.int64))
+    flags_a = np.asarray(flags, dtype=np.int64)
+    simple, in_start, in_items = _lane_cells(grid, start, cell_items, seg_a, seg_b, seg_lane,
+                                             flags_a, hw)  # fmt: skip
     return LaneArrays(
         seg_a=seg_a,
         seg_b=seg_b,
         seg_lane=seg_lane,
-        seg_flags=np.asarray(flags, dtype=np.int64),
+        seg_flags=flags_a,
+        box=grid.box,
+        cell_m=grid.cell_m,
+        nx=grid.nx,
+        ny=grid.ny,
         lane_halfw=hw,
         lane_dir=np.asarray(direction, dtype=np.int64),
         lane_channel=np.asarray(channel, dtype=np.int64),
         lane_speed=np.asarray(speed, dtype=float),
         cell_start=start,
         cell_items=cell_items,
+        cell_simple=simple,
+        in_start=in_start,
+        in_items=in_items,
     )
+
+
+def _lane_cells(grid, start, items, seg_a, seg_b, seg_lane, flags, hw, slack=1e-6):
+    """Cells where lane membership is the same for every point: each listed segment's lane region
+    (within the half width, not beyond a flat end cap) either surely contains the whole cell
+    (its four corners ``slack`` [m] inside: the region is convex) or surely misses it (the
+    centre farther than the half diagonal plus ``slack`` outside), and no lane surely contains
+    it through two segments (then the nearest one, found per point, gives the direction).
+
+    Returns ``cell_simple (nx*ny,)`` and the CSR lists of the segments that contain each simple
+    cell. Far above rounding, the slack makes the kernels' per-point test agree on these cells."""
+    n_cells = grid.nx * grid.ny
+    cell_of = np.repeat(np.arange(n_cells), np.diff(start))
+    if len(items) == 0:
+        return np.zeros(n_cells, dtype=np.int64), np.zeros(n_cells + 1, dtype=np.int64), items
+    c = grid.cell_m
+    ix, iy = cell_of % grid.nx, cell_of // grid.nx
+    x0, y0 = grid.box[0] + ix * c, grid.box[1] + iy * c
+    a, e = seg_a[items], seg_b[items] - seg_a[items]
+    ee = (e * e).sum(axis=1)
+    length = np.sqrt(ee)
+    w = hw[seg_lane[items]]
+    f = flags[items]
+
+    def probe(px, py):  # the kernel's projection and squared distance, vectorised
+        t = ((px - a[:, 0]) * e[:, 0] + (py - a[:, 1]) * e[:, 1]) / ee
+        tc = np.clip(t, 0.0, 1.0)
+        dx, dy = a[:, 0] + tc * e[:, 0] - px, a[:, 1] + tc * e[:, 1] - py
+        return t, dx * dx + dy * dy
+
+    inside = np.ones(len(items), dtype=bool)
+    g = 1e-9 * (1.0 + np.abs(grid.box).max())  # the kernels' cell of a point may be off by rounding
+    for cx in (x0 - g, x0 + c + g):
+        for cy in (y0 - g, y0 + c + g):
+            t, d2 = probe(cx, cy)
+            ok = d2 <= np.maximum(w - slack, 0.0) ** 2
+            ok &= ~((f & 1) != 0) | (t * length >= slack)
+            ok &= ~((f & 2) != 0) | ((1.0 - t) * length >= slack)
+            inside &= ok & (w > slack)
+    half_diag = 0.5 * math.sqrt(2.0) * c + g
+    t, d2 = probe(x0 + 0.5 * c, y0 + 0.5 * c)
+    out = np.sqrt(d2) - half_diag > w + slack
+    out |= ((f & 1) != 0) & (t * length < -half_diag - slack)
+    out |= ((f & 2) != 0) & ((t - 1.0) * length > half_diag + slack)
+    general = np.zeros(n_cells, dtype=bool)
+    general[cell_of[~inside & ~out]] = True
+    key = cell_of[inside] * (len(hw) + 1) + seg_lane[items[inside]]
+    uniq, count = np.unique(key, return_counts=True)
+    general[uniq[count > 1] // (len(hw) + 1)] = True
+    simple = ~general
+    keep = inside & simple[cell_of]
+    in_start, in_items, _ = _csr(n_cells, cell_of[keep].astype(np.int64), items[keep])
+    return simple.astype(np.int64), in_start, in_items

@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .trig import kcos, ksin, sincos
+from .trig import kcos, ksin, sincos, sincos_bounded
 
 CODES = (
     "kin.speed",
@@ -93,8 +93,8 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, part_layer,
-                 part_vstart, part_circle, verts, normals, emin, emax, ls, li, seg_a, seg_b,
+def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit, part_layer,
+                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny, ls, li, lsimple, lin_s, lin_i, seg_a, seg_b,
                  seg_lane, seg_flags, lane_hw, lane_dir, lane_channel, lane_speed, fast,
                  out_bits, out_first):  # fmt: skip
     """Kernel 1: every check but COLREG, waypoint by waypoint; sets out_bits / out_first.
@@ -131,19 +131,32 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, part_
     n_lanes = len(lane_hw)
     best = np.full(max(n_lanes, 1), np.inf)  # per-lane scratch: nearest segment's squared distance
     bseg = np.zeros(max(n_lanes, 1), dtype=np.int64)
-    seg_e = np.empty((max(n_seg, 1), 3))  # segment vector and its squared length [m, m, m^2]
+    found = np.zeros(max(n_lanes, 1), dtype=np.int64)  # per-point scratch: containing segments
+    seg_e = np.empty((max(n_seg, 1), 4))  # segment vector, squared length, length [m, m, m^2, m]
     for j in range(n_seg):
         ex, ey = seg_b[j, 0] - seg_a[j, 0], seg_b[j, 1] - seg_a[j, 1]
         seg_e[j, 0], seg_e[j, 1], seg_e[j, 2] = ex, ey, ex * ex + ey * ey
+        seg_e[j, 3] = math.sqrt(seg_e[j, 2])
+    lx_lo, ly_lo, lx_hi, ly_hi = lbox[0], lbox[1], lbox[2], lbox[3]
+    # Cell lookups multiply by the inverse (a division costs more than the rest of a lookup). It
+    # can place a point within rounding of a cell border in the neighbour cell, which is safe:
+    # cell lists and the "full" / "simple" flags are built with slack far above rounding.
+    icell, ilcell = 1.0 / cell, 1.0 / lcell
     scs = np.empty((T, 2))  # per trajectory: sin, cos of each waypoint's heading
     for b in range(B):
         # A: sin / cos of every heading, and a cheap finiteness screen (independent iterations,
         # so the CPU overlaps the polynomial chains; one loop with everything would serialise).
-        screen = 0.0
+        big = False
         for k in range(T):
             h = traj[b, k, 2]
-            scs[k, 0], scs[k, 1] = sincos(h)
-            screen += traj[b, k, 0] + traj[b, k, 1] + h + traj[b, k, 3]
+            scs[k, 0], scs[k, 1] = sincos_bounded(h)
+            big |= not (abs(h) < 1e5)
+        if big:  # rare: huge or non-finite headings
+            for k in range(T):
+                scs[k, 0], scs[k, 1] = sincos(traj[b, k, 2])
+        screen = 0.0
+        for k in range(T):
+            screen += traj[b, k, 0] + traj[b, k, 1] + traj[b, k, 2] + traj[b, k, 3]
         if not (screen - screen == 0.0):  # some value is non-finite (or the sum overflowed)
             bad = -1
             for k in range(T):
@@ -224,40 +237,54 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, part_
             inside = not (x < x_lo or x > x_hi or y < y_lo or y > y_hi)
             q = 0
             if inside:
-                q = min(int((y - y_lo) / cell), ny - 1) * nx + min(int((x - x_lo) / cell), nx - 1)
+                q = min(int((y - y_lo) * icell), ny - 1) * nx + min(int((x - x_lo) * icell), nx - 1)
             # Lanes (wrong way / oncoming lane, lane speed limits, Rule 9).
             if n_seg > 0 and not (fast and hit):
-                j0 = j1 = 0
-                if inside:
-                    j0, j1 = ls[q], ls[q + 1]
+                j0 = j1 = ql = 0
+                if inside and not (x < lx_lo or x > lx_hi or y < ly_lo or y > ly_hi):
+                    ql = min(int((y - ly_lo) * ilcell), lny - 1) * lnx + min(
+                        int((x - lx_lo) * ilcell), lnx - 1
+                    )
+                    j0, j1 = ls[ql], ls[ql + 1]
                 if j0 == j1:
                     run = 0
                 else:
-                    for j in range(j0, j1):
-                        sg = li[j]
-                        ax, ay = seg_a[sg, 0], seg_a[sg, 1]
-                        ex, ey = seg_e[sg, 0], seg_e[sg, 1]
-                        t = ((x - ax) * ex + (y - ay) * ey) / seg_e[sg, 2]
-                        f = seg_flags[sg]
-                        if ((f & 1) and t < 0.0) or ((f & 2) and t > 1.0):
-                            continue  # beyond a flat end cap
-                        tc = min(max(t, 0.0), 1.0)
-                        px, py = ax + tc * ex - x, ay + tc * ey - y
-                        d2 = px * px + py * py
-                        lane = seg_lane[sg]
-                        if d2 <= lane_hw[lane] * lane_hw[lane] and d2 < best[lane]:
-                            best[lane] = d2
-                            bseg[lane] = sg
+                    # The segment of each lane that contains the point (its nearest such one).
+                    nf = 0
+                    if lsimple[ql]:  # decided per cell at compile time
+                        for j in range(lin_s[ql], lin_s[ql + 1]):
+                            found[nf] = lin_i[j]
+                            nf += 1
+                    else:
+                        for j in range(j0, j1):
+                            sg = li[j]
+                            ax, ay = seg_a[sg, 0], seg_a[sg, 1]
+                            ex, ey = seg_e[sg, 0], seg_e[sg, 1]
+                            t = ((x - ax) * ex + (y - ay) * ey) / seg_e[sg, 2]
+                            f = seg_flags[sg]
+                            if ((f & 1) and t < 0.0) or ((f & 2) and t > 1.0):
+                                continue  # beyond a flat end cap
+                            tc = min(max(t, 0.0), 1.0)
+                            px, py = ax + tc * ex - x, ay + tc * ey - y
+                            d2 = px * px + py * py
+                            lane = seg_lane[sg]
+                            if d2 <= lane_hw[lane] * lane_hw[lane] and d2 < best[lane]:
+                                best[lane] = d2
+                                bseg[lane] = sg
+                        for j in range(j0, j1):
+                            lane = seg_lane[li[j]]
+                            if best[lane] == np.inf:
+                                continue
+                            best[lane] = np.inf  # reset the scratch; each lane is handled once
+                            found[nf] = bseg[lane]
+                            nf += 1
                     directed = False
                     agree = False
                     r9 = False
                     vlim = -1.0
-                    for j in range(j0, j1):
-                        lane = seg_lane[li[j]]
-                        if best[lane] == np.inf:
-                            continue
-                        best[lane] = np.inf  # reset the scratch; each lane is handled once
-                        sg = bseg[lane]
+                    for j in range(nf):
+                        sg = found[j]
+                        lane = seg_lane[sg]
                         ax, ay = seg_a[sg, 0], seg_a[sg, 1]
                         ex, ey = seg_e[sg, 0], seg_e[sg, 1]
                         along = ch * ex + sh * ey
@@ -266,7 +293,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, part_
                             if along * lane_dir[lane] >= 0.0:
                                 agree = True
                         if lane_channel[lane] == 1:
-                            left = (ex * (y - ay) - ey * (x - ax)) / math.sqrt(seg_e[sg, 2])
+                            left = (ex * (y - ay) - ey * (x - ax)) / seg_e[sg, 3]
                             if (left if along >= 0.0 else -left) > r9_tol:
                                 r9 = True
                         vlim = max(vlim, lane_speed[lane])
@@ -287,15 +314,22 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, part_
                     j0, j1 = cs[q], cs[q + 1]
                     if j0 < j1 and not (fast and hits):
                         for j in range(j0, j1):
-                            p = ci[j]
-                            lb = 1 << (MAP0 + part_layer[p])
+                            lb = cbit[j]
                             if (bits | hits) & lb:
                                 continue  # this layer is already known to be hit
+                            # The part's edge that separates best at the cell's centre, first
+                            # (stored with the item: one memory access, usually decisive).
+                            nx_, ny_ = cax[j, 0], cax[j, 1]
+                            proj = x * nx_ + y * ny_
+                            r = hl * abs(ch * nx_ + sh * ny_) + hw * abs(ch * ny_ - sh * nx_)
+                            if proj - r > cax[j, 2] or proj + r < cax[j, 3]:
+                                continue
+                            p = ci[j]
                             ddx, ddy = x - part_circle[p, 0], y - part_circle[p, 1]
                             rr = rad + part_circle[p, 2]
                             if ddx * ddx + ddy * ddy > rr * rr:
                                 continue
-                            # The part's edge normals first, then the footprint's two axes.
+                            # Then all the part's edge normals and the footprint's two axes.
                             e0, e1 = part_vstart[p], part_vstart[p + 1]
                             apart = False
                             for e in range(e0, e1):
@@ -432,16 +466,16 @@ def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
         out_first[b] = first
 
 
-def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cfull, part_layer,
-                 part_vstart, part_circle, verts, normals, emin, emax, ls, li, seg_a, seg_b,
+def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit, part_layer,
+                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny, ls, li, lsimple, lin_s, lin_i, seg_a, seg_b,
                  seg_lane, seg_flags, lane_hw, lane_dir, lane_channel, lane_speed, fast,
                  out_bits, out_first):  # fmt: skip
     """Judge ``traj (B, T, 4)``; write reason bits and the first violating index (T if none).
 
     Batch kernels rather than one loop calling per-trajectory helpers: numba passes arrays to a
     helper with reference counting, which cost more than a short trajectory's checks."""
-    _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, part_layer,
-                 part_vstart, part_circle, verts, normals, emin, emax, ls, li, seg_a, seg_b,
+    _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit, part_layer,
+                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny, ls, li, lsimple, lin_s, lin_i, seg_a, seg_b,
                  seg_lane, seg_flags, lane_hw, lane_dir, lane_channel, lane_speed, fast,
                  out_bits, out_first)  # fmt: skip
     if (colreg[:, 0] > 0.5).any():

@@ -9,6 +9,7 @@ code and its parameters are described in docs/world.md.
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -96,7 +97,7 @@ class WorldModel:
                 cfg.margin_m,
             ]
         )
-        self._reason_cache: dict[int, list[str]] = {}
+        self._reason_cache: dict[int, tuple[str, ...]] = {}
 
     # --- public API -------------------------------------------------------------------------
     def check(
@@ -168,8 +169,9 @@ class WorldModel:
         first = np.zeros(B, dtype=np.int64)
         K.check_kernel(
             traj, kp, self._rp, self._rules.colreg, obs_traj, m.box, m.cell_m, m.nx, m.ny,
-            m.cell_start, m.cell_items, m.cell_full, m.part_layer, m.part_vstart, m.part_circle,
-            m.verts, m.normals, m.emin, m.emax, ln.cell_start, ln.cell_items, ln.seg_a, ln.seg_b,
+            m.cell_start, m.cell_items, m.cell_full, m.cell_axis, m.cell_bit, m.part_layer, m.part_vstart, m.part_circle,
+            m.verts, m.normals, m.emin, m.emax, ln.box, ln.cell_m, ln.nx, ln.ny, ln.cell_start,
+            ln.cell_items, ln.cell_simple, ln.in_start, ln.in_items, ln.seg_a, ln.seg_b,
             ln.seg_lane, ln.seg_flags, ln.lane_halfw, ln.lane_dir, ln.lane_channel, ln.lane_speed,
             fast, bits, first,
         )  # fmt: skip
@@ -206,15 +208,21 @@ class WorldModel:
         return bits, first
 
     def _reasons(self, bits: np.ndarray) -> list[list[str]]:
-        uniq, inv = np.unique(bits, return_inverse=True)
-        lists = []
-        for u in uniq.tolist():
-            r = self._reason_cache.get(u)
-            if r is None:
-                r = [c for i, c in enumerate(K.CODES) if u >> i & 1]
-                self._reason_cache[u] = r
-            lists.append(r)
-        return [list(lists[i]) for i in inv.ravel()]
+        """One fresh list of codes per trajectory, from the reason bits (a cached tuple per
+        distinct bit pattern)."""
+        codes = bits.tolist()
+        cache = self._reason_cache
+        for u in set(codes).difference(cache):
+            cache[u] = tuple(c for i, c in enumerate(K.CODES) if u >> i & 1)
+        # B new lists would trigger the cyclic garbage collector's full passes over the whole
+        # heap (more time than the checks themselves); lists of strings make no cycles.
+        was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return [list(cache[u]) if u else [] for u in codes]
+        finally:
+            if was_enabled:
+                gc.enable()
 
 
 def _bit(code: str) -> int:

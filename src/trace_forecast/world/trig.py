@@ -79,3 +79,24 @@ def sincos(x):
     sign_s = 1.0 - (n & 2)
     sign_c = 1.0 - ((n + 1) & 2)
     return (c if swap else s) * sign_s, (s if swap else c) * sign_c
+
+
+@njit(cache=True, inline="always")
+def sincos_bounded(x):
+    """:func:`sincos` for |x| < 1e5 only (the caller screens the rest), branch-free and in floats
+    so that a loop over headings can vectorise; bit-identical to :func:`sincos` there."""
+    fn = x * _INVPIO2 + _TOINT - _TOINT
+    r = x - fn * _PIO2_1
+    w = fn * _PIO2_2
+    t = r
+    r = t - w
+    w = fn * _PIO2_2T - ((t - r) - w)
+    y0 = r - w
+    y1 = (r - y0) - w
+    s = ksin(y0, y1)
+    c = kcos(y0, y1)
+    q = fn - 4.0 * math.floor(0.25 * fn)  # quadrant, 0..3
+    swap = q == 1.0 or q == 3.0
+    so = c if swap else s
+    co = s if swap else c
+    return (-so if q >= 2.0 else so), (-co if q == 1.0 or q == 2.0 else co)
