@@ -84,8 +84,7 @@ def figures(out_dir: Path, tasks: tuple[str, ...] = ("T2", "T5"), n_parents: int
             hypotheses=hyps,
             verdicts=labels,
             out=path,
-            title=f"{sc.id}: {len(par)} parents (green), {int(ok.sum())}/{len(cf)} "
-            "counterfactuals accepted (edge cases), rejected in red",
+            title=f"{sc.id}: critic on {len(par)} parents, {int(ok.sum())}/{len(cf)} accepted",
         )
         written.append(str(path))
     return written

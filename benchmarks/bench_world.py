@@ -9,7 +9,7 @@ For each: trajectories/s of the naive shapely loop (per trajectory, per waypoint
 shapely 2 vectorised STRtree check (geometry only: all footprints at once), and ours (the full
 check: kinematics, map, rules; both ``feasible_mask`` and ``check``), the ratios, and the false
 accepts / false rejects of our map verdict against shapely. Also the all-feasible workload (the
-feasible trajectories tiled to B), where the fast path cannot stop early.
+feasible trajectories tiled to B), where neither of ours can stop early.
 """
 
 from __future__ import annotations
@@ -114,10 +114,11 @@ def run(name, sc, traj, repeats, loop_n=200):
     feas = v.feasible
     # The all-feasible workload: no early exit possible.
     good = traj[feas]
-    r_mask_ok = r_tree_ok = r_chunk = float("nan")
+    r_mask_ok = r_check_ok = r_tree_ok = r_chunk = float("nan")
     if len(good):
         tiled = np.ascontiguousarray(np.resize(good, (n, *good.shape[1:])))
         r_mask_ok = best_rate(lambda: wm.feasible_mask(tiled), n, repeats)
+        r_check_ok = best_rate(lambda: wm.check(tiled), n, repeats)
         r_tree_ok = best_rate(lambda: ref.ok(tiled), n, max(1, repeats // 2))
         # Short chunks (2 waypoints from t0 = 3 dt), as the ground-truth lattice checks them.
         chunk = np.ascontiguousarray(tiled[:, 3:5])
@@ -129,8 +130,9 @@ def run(name, sc, traj, repeats, loop_n=200):
         f"ours feasible_mask {r_mask:,.0f} | ours check {r_check:,.0f}\n"
         f"  ratio ours/STRtree: mask {r_mask / r_tree:.1f}x, check {r_check / r_tree:.1f}x; "
         f"ours/loop: mask {r_mask / r_loop:.0f}x\n"
-        f"  all-feasible workload: ours feasible_mask {r_mask_ok:,.0f} | STRtree {r_tree_ok:,.0f} "
-        f"| ratio {r_mask_ok / r_tree_ok:.1f}x; per waypoint: {1e9 / (r_mask_ok * T):.0f} ns "
+        f"  all-feasible workload: ours feasible_mask {r_mask_ok:,.0f} | ours check "
+        f"{r_check_ok:,.0f} | STRtree {r_tree_ok:,.0f} | ratio {r_mask_ok / r_tree_ok:.1f}x "
+        f"(check {r_check_ok / r_tree_ok:.1f}x); per waypoint: {1e9 / (r_mask_ok * T):.0f} ns "
         f"(T={T}), {1e9 / (r_chunk * 2):.0f} ns (2-waypoint chunks)\n"
         f"  map verdict vs shapely: false accepts {fa}, false-reject rate {fr:.2e}"
     )

@@ -12,12 +12,14 @@ from trace_forecast import make_scenario
 from trace_forecast.core import StateEstimate
 from trace_forecast.evaluate.groundtruth import (
     _dedup_keys,
+    _enumerate,
     _roll_segment,
     default_world,
     first_feasible_per_cell,
     gate_offsets,
     ground_truth,
     initial_roots,
+    rollout_tree,
     segment_steps,
 )
 from trace_forecast.sim.episode import make_episode
@@ -175,3 +177,84 @@ def test_custom_world_prunes_and_bypasses_the_cache(t4, tmp_path):
     std = ground_truth(sc, est, world=default_world(sc), cache_dir=tmp_path)
     assert (tmp_path / "groundtruth").exists() and not std.cached
     assert ground_truth(sc, est, cache_dir=tmp_path).cached
+
+
+def _entry(tmp_path, key):
+    (f,) = [p for p in (tmp_path / "groundtruth").iterdir() if key in p.name]
+    return f
+
+
+def test_compact_cache_entry_regenerates_bit_identical_members(t4, t4_gt, tmp_path):
+    sc, est = t4
+    cold = ground_truth(sc, est, cache_dir=tmp_path)
+    f = _entry(tmp_path, cold.config_hash)
+    with np.load(f, allow_pickle=False) as z:
+        assert "trajectories" not in z.files and "tree_control" in z.files
+        assert z["tree_control"].dtype == np.uint8
+    # A few bytes per member, not 31 x 4 float64 (992 bytes).
+    assert f.stat().st_size < 16 * len(cold)
+    hot = ground_truth(sc, est, cache_dir=tmp_path)
+    assert hot.cached
+    assert hot.trajectories.tobytes() == t4_gt.trajectories.tobytes()  # bit for bit
+    assert (
+        hot.trajectories.dtype == np.float64 and hot.trajectories.shape == t4_gt.trajectories.shape
+    )
+    np.testing.assert_array_equal(hot.root_index, t4_gt.root_index)
+    assert hot.root_index.dtype == np.int64
+
+
+def test_rollout_tree_is_the_enumeration_on_other_tasks():
+    for sid in ("T2", "T5"):
+        sc = make_scenario(sid)
+        est = make_episode(sc, 1).estimate(2)
+        lat = sc.spec.evaluation.lattice
+        roots = initial_roots(sc, est, lat)
+        leaves, ri, (parent, control), sizes = _enumerate(
+            sc, roots, est.t_s, default_world(sc), lat
+        )
+        assert len(leaves) > 100
+        again, ri2 = rollout_tree(sc, roots, sizes, parent, control, lat)
+        assert again.tobytes() == leaves.tobytes()
+        np.testing.assert_array_equal(ri2, ri)
+
+
+def test_tampered_entry_is_recomputed_and_old_float64_entries_still_load(t4, t4_gt, tmp_path):
+    sc, est = t4
+    cold = ground_truth(sc, est, cache_dir=tmp_path)
+    f = _entry(tmp_path, cold.config_hash)
+    with np.load(f, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    # One control index changed: the regenerated members no longer match the fingerprint.
+    bad = dict(data, tree_control=data["tree_control"].copy())
+    i = len(bad["tree_control"]) - 1
+    bad["tree_control"][i] = (int(bad["tree_control"][i]) + 1) % 3
+    np.savez(f, **bad)
+    again = ground_truth(sc, est, cache_dir=tmp_path)
+    assert not again.cached and again.trajectories.tobytes() == t4_gt.trajectories.tobytes()
+    # An entry in the previous format (float64 members, under the legacy name that code from
+    # before compact entries reads) is still a hit.
+    old = {k: v for k, v in data.items() if not k.startswith("tree_")}
+    f.unlink()
+    legacy = f.with_name(f.name.replace(".tree.npz", ".npz"))
+    np.savez(legacy, **old, trajectories=t4_gt.trajectories, root_index=t4_gt.root_index)
+    hit = ground_truth(sc, est, cache_dir=tmp_path)
+    assert hit.cached and hit.trajectories.tobytes() == t4_gt.trajectories.tobytes()
+
+
+def test_inexact_regeneration_falls_back_to_float64_entries(t4, t4_gt, tmp_path, monkeypatch):
+    from trace_forecast.evaluate import _store
+
+    sc, est = t4
+    real = _store.rollout_tree
+
+    def off_by_an_ulp(*a, **k):
+        traj, ri = real(*a, **k)
+        traj[0, -1, 0] = np.nextafter(traj[0, -1, 0], np.inf)
+        return traj, ri
+
+    monkeypatch.setattr(_store, "rollout_tree", off_by_an_ulp)
+    cold = ground_truth(sc, est, cache_dir=tmp_path)
+    with np.load(_entry(tmp_path, cold.config_hash), allow_pickle=False) as z:
+        assert "trajectories" in z.files and "tree_control" not in z.files
+    hot = ground_truth(sc, est, cache_dir=tmp_path)
+    assert hot.cached and hot.trajectories.tobytes() == t4_gt.trajectories.tobytes()

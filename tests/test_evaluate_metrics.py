@@ -155,3 +155,67 @@ def test_invalid_fraction():
     )
     assert invalid_fraction(v) == 0.5
     assert invalid_fraction(Verdict(np.zeros(0, bool), np.zeros(0, int), [])) == 0.0
+
+
+# --- the bucketed kernel against the brute-force definition -----------------------------------
+
+
+def brute_first(g: np.ndarray, h: np.ndarray, eps: float) -> np.ndarray:
+    """Smallest index of a hypothesis within ε at every waypoint (-1 where none), computed as the
+    kernel's definition: ``dx*dx + dy*dy <= ε*ε`` waypoint by waypoint, all pairs."""
+    dx = g[:, None, :, 0] - h[None, :, :, 0]
+    dy = g[:, None, :, 1] - h[None, :, :, 1]
+    ok = (dx * dx + dy * dy <= eps * eps).all(axis=2)
+    return np.where(ok.any(axis=1), ok.argmax(axis=1), -1)
+
+
+def _check_against_brute(g: np.ndarray, h: np.ndarray, eps: float) -> None:
+    want = brute_first(g, h, eps)
+    np.testing.assert_array_equal(first_cover_index(g, h, eps), want)
+    np.testing.assert_array_equal(covered_mask(g, h, eps), want >= 0)
+
+
+def test_integer_grids_with_many_exact_epsilon_ties_match_brute_force():
+    # Integer coordinates and ε = 5: squared distances are exact integers, so many pairs sit
+    # exactly on ε (3-4-5, 0-5) at some waypoint; the bucket's box filter must never drop them.
+    rng = np.random.default_rng(7)
+    for T_, n_q, n_h, span in ((5, 3000, 200, 12), (2, 2000, 300, 8), (1, 500, 50, 10)):
+        base = rng.integers(0, span, (n_q, 1, 2))
+        g = (base + rng.integers(-3, 4, (n_q, T_, 2))).astype(float)
+        h = g[rng.choice(n_q, n_h)] + rng.choice(
+            [-5.0, -4.0, -3.0, 0.0, 3.0, 4.0, 5.0], (n_h, T_, 2)
+        )
+        for eps in (5.0, 5.0 - 1e-9, 5.0 + 1e-9, 2.0):
+            _check_against_brute(g, h, eps)
+
+
+def test_dense_buckets_far_queries_and_random_bundles_match_brute_force():
+    rng = np.random.default_rng(11)
+    # 2000 queries in one cell (buckets overflow MAX_BUCKET and are cut), plus queries far off
+    # the hypotheses' grid (no candidate cells at all).
+    tight = rng.normal(0, 0.3, (2000, 9, 2))
+    far = rng.normal(0, 0.3, (50, 9, 2)) + np.array([1e4, -1e4])
+    g = np.concatenate([tight, far])
+    h = rng.normal(0, 0.3, (400, 9, 2))
+    for eps in (0.2, 0.5, 1.0):
+        _check_against_brute(g, h, eps)
+    # Random walks, wide spread: few covered, so nearly every member is rejected.
+    g = np.cumsum(rng.normal(0, 1.0, (3000, 21, 2)), axis=1)
+    h = np.cumsum(rng.normal(0, 1.0, (300, 21, 2)), axis=1)
+    for eps in (1.0, 3.0, 6.0):
+        _check_against_brute(g, h, eps)
+        # Γ* against jittered copies of itself: mostly covered.
+        hj = g[rng.choice(len(g), 300)] + rng.normal(0, 0.3 * eps, (300, 21, 2))
+        _check_against_brute(g, hj, eps)
+
+
+def test_key_overflow_still_splits_buckets_by_last_waypoint_cell():
+    # Queries spread over ~1e15 m around hypotheses near the origin: the int64 bucket key
+    # overflows after the x cell, so members with different last-waypoint y cells share a key;
+    # the kernel must still split them (its 3 x 3 candidate cells come from the bucket's first).
+    rng = np.random.default_rng(5)
+    far = rng.choice([0.0, 1e15], (600, 1, 2))
+    g = far * (rng.random((600, 1, 1)) < 0.5) + rng.normal(0, 0.5, (600, 3, 2))
+    h = rng.normal(0, 0.5, (60, 3, 2))
+    _check_against_brute(g, h, 1.0)
+    assert 0 < covered_mask(g, h, 1.0).mean() < 1

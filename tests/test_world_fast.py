@@ -58,7 +58,9 @@ def _membership(lanes, pts):
     t = ((pts[:, None, 0] - a[:, 0]) * e[:, 0] + (pts[:, None, 1] - a[:, 1]) * e[:, 1]) / ee
     beyond = ((lanes.seg_flags & 1) != 0) & (t < 0) | ((lanes.seg_flags & 2) != 0) & (t > 1)
     tc = np.clip(t, 0, 1)
-    d2 = (a[:, 0] + tc * e[:, 0] - pts[:, None, 0]) ** 2 + (a[:, 1] + tc * e[:, 1] - pts[:, None, 1]) ** 2
+    d2 = (a[:, 0] + tc * e[:, 0] - pts[:, None, 0]) ** 2 + (
+        a[:, 1] + tc * e[:, 1] - pts[:, None, 1]
+    ) ** 2
     inside = ~beyond & (d2 <= lanes.lane_halfw[lanes.seg_lane] ** 2)
     out = []
     for i in range(len(pts)):

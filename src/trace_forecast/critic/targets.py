@@ -18,7 +18,11 @@ SIGMAS = (0.02, 0.05, 0.15, 0.5, 1.0)
 
 
 def _spread_sample(
-    alts_xy: np.ndarray, parent_xy: np.ndarray, ok: np.ndarray, k: int, min_sep_m: float,
+    alts_xy: np.ndarray,
+    parent_xy: np.ndarray,
+    ok: np.ndarray,
+    k: int,
+    min_sep_m: float,
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Up to ``k`` accepted alternatives per parent, in random order, each at least ``min_sep_m``
@@ -69,7 +73,9 @@ def alternative_targets(vd, k: int, rng: np.random.Generator, per_sigma: int = 1
                 [random_counterfactuals(sc, par, per_sigma, rng, sig) for sig in SIGMAS], axis=1
             )  # (n, A, T, 4)
             n, A = alts.shape[:2]
-            ok = np.asarray(wm.check(alts.reshape(n * A, T, 4), t0_s=float(t0)).feasible).reshape(n, A)
+            ok = np.asarray(wm.check(alts.reshape(n * A, T, 4), t0_s=float(t0)).feasible).reshape(
+                n, A
+            )
             idx, valid = _spread_sample(alts[..., :2], par[..., :2], ok, k, 2 * eps, rng)
             targets[sub] = np.take_along_axis(alts[..., :2], idx[:, :, None, None], axis=1)
             mask[sub] = valid
@@ -80,7 +86,9 @@ def fit_loss(children_xy, targets_xy, mask, scale_m: float):
     """Mean over valid targets of the nearest head's mean distance / ``scale_m`` (torch)."""
     import torch
 
-    d = torch.linalg.norm(targets_xy[:, :, None] - children_xy[:, None], dim=-1).mean(-1)  # (B, Kt, K)
+    d = torch.linalg.norm(targets_xy[:, :, None] - children_xy[:, None], dim=-1).mean(
+        -1
+    )  # (B, Kt, K)
     dmin = d.amin(-1)
     m = mask.to(dmin.dtype)
     return (dmin / scale_m * m).sum() / torch.clamp(m.sum(), min=1.0)

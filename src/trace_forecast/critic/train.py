@@ -152,7 +152,9 @@ def train_critic(
     device = "cuda" if torch.cuda.is_available() else "cpu"
     specs = specs or default_specs()
     t_start = time.perf_counter()
-    data = build_dataset(specs, seed, n_variants=n_variants, k_targets=cfg.k_heads if cfg.fit_weight > 0 else 0)
+    data = build_dataset(
+        specs, seed, n_variants=n_variants, k_targets=cfg.k_heads if cfg.fit_weight > 0 else 0
+    )
     t_data = time.perf_counter() - t_start
     critic = CounterfactualCritic(cfg)
     critic.net.to(device)

@@ -81,3 +81,12 @@ def _save(path: Path, **arrays: Any) -> None:
     tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, **arrays)
     os.replace(tmp, path)  # atomic: a concurrent reader never sees a half-written file
+
+
+def fingerprint(a: np.ndarray) -> np.ndarray:
+    """``(2,) uint64``: wrapping sum and xor of the array's 64-bit words (any change to one
+    element changes both; a few ms for 36 MB, where a cryptographic hash takes ~30 ms)."""
+    v = np.ascontiguousarray(a, dtype=np.float64).reshape(-1).view(np.uint64)
+    if v.size == 0:
+        return np.zeros(2, np.uint64)
+    return np.array([np.add.reduce(v, dtype=np.uint64), np.bitwise_xor.reduce(v)], np.uint64)

@@ -83,9 +83,12 @@ def _within(a: np.ndarray, ref_t: np.ndarray, s: int, eps2: float, order: np.nda
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _box_within(box: np.ndarray, ref_t: np.ndarray, s: int, eps2: float, order_t: np.ndarray):
-    """False when reference ``s`` is farther than sqrt(eps2) from the box at some waypoint."""
-    for k in range(order_t.shape[0]):
+def _box_within(
+    box: np.ndarray, ref_t: np.ndarray, s: int, eps2: float, order_t: np.ndarray, nbox: int
+) -> bool:
+    """False when reference ``s`` is farther than sqrt(eps2) from the box at one of the first
+    ``nbox`` waypoints of ``order_t``."""
+    for k in range(nbox):
         t = order_t[k]
         x = ref_t[t, 0, s]
         y = ref_t[t, 1, s]
@@ -110,6 +113,7 @@ def _first_out(a: np.ndarray, ref_t: np.ndarray, s: int, eps2: float, order_t: n
 
 KEY_WAYPOINTS = 3  # waypoints (first of check_order) whose cells group the queries into buckets
 MAX_BUCKET = 256  # queries per bucket at most (one bounding box, one candidate list)
+BOX_WAYPOINTS = 16  # waypoints (first of check_order) of the bucket box filter
 
 
 @njit(cache=True, nogil=True)
@@ -157,6 +161,7 @@ def first_cover_index(
     first_only: bool,
     order_t: np.ndarray,
     max_bucket: int,
+    nbox: int,
 ) -> np.ndarray:
     """For each query ``(Q, T, 2)`` the smallest index of a reference within ε (-1 where none).
 
@@ -178,6 +183,7 @@ def first_cover_index(
         return out
     nx_max = (skeys[-1] // ny) + 1
     last = T - 1
+    nbox = min(nbox, T)
     box = np.empty((T, 4))  # per waypoint: min x, min y, max x, max y of the bucket
     cand = np.empty(R, np.int64)
     rej = np.empty(R, np.int64)
@@ -198,14 +204,16 @@ def first_cover_index(
         if cy < 0 or cy >= ny or cx < -1 or cx > nx_max:
             a = b
             continue
-        for t in range(T):
+        for k in range(nbox):
+            t = order_t[k]
             box[t, 0] = np.inf
             box[t, 1] = np.inf
             box[t, 2] = -np.inf
             box[t, 3] = -np.inf
         for i in range(a, b):
             qi = qorder[i]
-            for t in range(T):
+            for k in range(nbox):
+                t = order_t[k]
                 x = query_xy[qi, t, 0]
                 y = query_xy[qi, t, 1]
                 box[t, 0] = min(box[t, 0], x)
@@ -220,7 +228,7 @@ def first_cover_index(
             i = np.searchsorted(skeys, col * ny + max(cy - 1, 0), side="left")
             j = np.searchsorted(skeys, col * ny + min(cy + 1, ny - 1), side="right")
             for s in range(i, j):
-                if _box_within(box, ref_t, s, eps2, order_t):
+                if _box_within(box, ref_t, s, eps2, order_t, nbox):
                     cand[nc] = s
                     rej[nc] = last
                     nc += 1

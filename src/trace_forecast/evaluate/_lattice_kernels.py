@@ -67,3 +67,15 @@ def roll_segments(
             out[b, k, 2] = h
             out[b, k, 3] = v1
     return out
+
+
+@njit(cache=True, nogil=True)
+def place_segments(out: np.ndarray, seg: np.ndarray, idx: np.ndarray, k0: int) -> None:
+    """``out[m, k0 : k0 + S] = seg[idx[m]]`` for every member m: one pass, no temporaries
+    (numpy's fancy index + strided assignment costs ~3x as much on Γ*-sized arrays)."""
+    S = seg.shape[1]
+    for m in range(out.shape[0]):
+        r = idx[m]
+        for k in range(S):
+            for d in range(4):
+                out[m, k0 + k, d] = seg[r, k, d]

@@ -22,6 +22,9 @@ Enumeration (docs/protocol.md, "Ground truth"):
 
 Results are cached on disk (``TRACE_FORECAST_CACHE`` or ``~/.cache/trace-forecast``) as ``.npz``
 keyed by scenario id + spec hash + rounded estimate + lattice; loaded with ``allow_pickle=False``.
+An entry stores the BFS tree (per node: parent index, control-pair index; ~6 bytes per member)
+and the roots; loading regenerates the members with the same rollout, bit-identical, checked
+against a fingerprint (:mod:`._store`; older float64 entries are still read).
 """
 
 from __future__ import annotations
@@ -35,10 +38,24 @@ from typing import Any
 import numpy as np
 
 from ..core import StateEstimate
-from ..scenario.scenario import Limits, Scenario
+from ..scenario.scenario import Scenario
 from ..scenario.schema import LatticeSpec
 from ..sim.kinematics import wrap_angle
 from ._cache import _load, _rounded, _save, _spec_hash, cache_root, config_hash
+from ._rollout import _controls, _roll_segment, rollout_tree, segment_steps
+from ._store import _entry_members, _members_from_entry
+
+__all__ = [
+    "GroundTruth",
+    "default_world",
+    "enumerate_lattice",
+    "first_feasible_per_cell",
+    "gate_offsets",
+    "ground_truth",
+    "initial_roots",
+    "rollout_tree",
+    "segment_steps",
+]
 
 
 @dataclass(frozen=True)
@@ -143,43 +160,6 @@ def gate_offsets(estimate: StateEstimate, gate_sigmas: float) -> np.ndarray:
     return np.c_[dx[order], dy[order]]
 
 
-def segment_steps(n_steps: int, segments: int) -> list[int]:
-    """Steps per segment: ``n_steps`` split as evenly as possible, longer segments first."""
-    segments = min(segments, n_steps)
-    base, extra = divmod(n_steps, segments)
-    return [base + (1 if i < extra else 0) for i in range(segments)]
-
-
-def _controls(lattice: LatticeSpec, lim: Limits) -> tuple[np.ndarray, np.ndarray]:
-    """Every (accel [m/s²], curvature level) pair of the lattice, accel-major order."""
-    acc = np.array(
-        [a * (lim.max_accel_mps2 if a >= 0 else lim.max_decel_mps2) for a in lattice.accel_levels]
-    )
-    aa, kk = np.meshgrid(acc, np.asarray(lattice.curvature_levels, dtype=float), indexing="ij")
-    return aa.ravel(), kk.ravel()
-
-
-def _roll_segment(
-    start: np.ndarray, accel: np.ndarray, klevel: np.ndarray, steps: int, dt_s: float, lim: Limits
-) -> np.ndarray:
-    """``start (B, 4)`` → ``(B, steps, 4)`` new waypoints under constant (accel, curvature level)."""
-    from ._lattice_kernels import roll_segments
-
-    return roll_segments(
-        np.ascontiguousarray(start, dtype=float),
-        np.ascontiguousarray(accel, dtype=float),
-        np.ascontiguousarray(klevel, dtype=float),
-        int(steps),
-        float(dt_s),
-        lim.min_speed_mps,
-        lim.max_speed_mps,
-        lim.max_accel_mps2,
-        lim.max_decel_mps2,
-        lim.max_curvature_1pm,
-        lim.max_yaw_rate_radps,
-    )
-
-
 def _dedup_keys(states: np.ndarray, lattice: LatticeSpec) -> np.ndarray:
     """One int64 key per end state ``(B, 4)`` on the (x, y, heading, speed) dedup grid."""
     nh = max(1, int(np.ceil(360.0 / lattice.dedup_heading_deg)))
@@ -260,14 +240,30 @@ def enumerate_lattice(
     progress: Callable[[int, int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     """BFS over the lattice; returns ``(leaves (M, T+1, 4), root_index (M,), level_sizes)``."""
+    leaves, root_idx, _, sizes = _enumerate(sc, roots, t0_s, world, lattice, progress)
+    return leaves, root_idx, sizes
+
+
+def _enumerate(
+    sc: Scenario,
+    roots: np.ndarray,
+    t0_s: float,
+    world: Any,
+    lattice: LatticeSpec,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray], tuple[int, ...]]:
+    """:func:`enumerate_lattice` plus the BFS tree ``(parent, control)``: for every surviving
+    node of levels 1.. (concatenated in level order), its parent's index in the level before and
+    its control-pair index (into :func:`_controls`); what :func:`rollout_tree` regenerates from."""
     lim, dt = sc.limits, sc.dt_s
     acc, klev = _controls(lattice, lim)
     C = acc.size
     # Roots are not checked on their own: waypoint 0 is part of every prefix the world model sees.
     prefix = np.asarray(roots, dtype=float)[:, None, :]  # (N, 1, 4)
     root_idx = np.arange(len(roots), dtype=np.int64)
-    sizes = [len(prefix)]
     levels = segment_steps(sc.n_steps, lattice.segments)
+    parents, ctrls = [], []
+    sizes = [len(prefix)]
     for li, steps in enumerate(levels):
         if len(prefix) == 0:
             break
@@ -282,12 +278,17 @@ def enumerate_lattice(
         keep = first_feasible_per_cell(_dedup_keys(seg[:, -1], lattice), feasible)
         prefix = np.concatenate([prefix[parent[keep]], seg[keep]], axis=1)
         root_idx = root_idx[parent[keep]]
+        # kept child k of the level is node k // C of the level before, under control k % C
+        parents.append((keep // C).astype(np.int64))
+        ctrls.append((keep % C).astype(np.int64))
         sizes.append(len(prefix))
         if progress is not None:
             progress(li + 1, len(levels), len(prefix))
+    none = [np.zeros(0, np.int64)]
+    tree = (np.concatenate(parents + none), np.concatenate(ctrls + none))
     if len(prefix) == 0 or prefix.shape[1] != sc.n_steps + 1:  # pruned to nothing
-        return np.zeros((0, sc.n_steps + 1, 4)), np.zeros(0, np.int64), tuple(sizes)
-    return np.ascontiguousarray(prefix), root_idx, tuple(sizes)
+        return np.zeros((0, sc.n_steps + 1, 4)), np.zeros(0, np.int64), tree, tuple(sizes)
+    return np.ascontiguousarray(prefix), root_idx, tree, tuple(sizes)
 
 
 def ground_truth(
@@ -318,22 +319,29 @@ def ground_truth(
     est = _rounded(estimate)
     key = config_hash(scenario, est)
     cacheable = use_cache and (world is None or _is_standard_world(world, scenario))
-    path = cache_root(cache_dir) / "groundtruth" / f"{scenario.id}-{key}.npz"
-    if cacheable and (data := _load(path, key)) is not None:
-        return GroundTruth(
-            trajectories=data["trajectories"],
-            t0_s=float(data["t0_s"]),
-            dt_s=scenario.dt_s,
-            epsilon_m=ev.epsilon_m,
-            seconds=time.perf_counter() - t_start,
-            roots=data["roots"],
-            config_hash=key,
-            build_seconds=float(data["build_seconds"]),
-            cached=True,
-            level_sizes=tuple(int(s) for s in data["level_sizes"]),
-            root_index=data["root_index"],
-            position_offset_m=(float(data["offset"][0]), float(data["offset"][1])),
-        )
+    folder = cache_root(cache_dir) / "groundtruth"
+    # Compact entries get their own name: code from before them reads only the legacy name
+    # (float64 members), which this code still reads but no longer writes.
+    path = folder / f"{scenario.id}-{key}.tree.npz"
+    legacy = folder / f"{scenario.id}-{key}.npz"
+    data = (_load(path, key) or _load(legacy, key)) if cacheable else None
+    if data is not None:
+        got = _members_from_entry(scenario, data)
+        if got is not None:
+            return GroundTruth(
+                trajectories=got[0],
+                t0_s=float(data["t0_s"]),
+                dt_s=scenario.dt_s,
+                epsilon_m=ev.epsilon_m,
+                seconds=time.perf_counter() - t_start,
+                roots=data["roots"],
+                config_hash=key,
+                build_seconds=float(data["build_seconds"]),
+                cached=True,
+                level_sizes=tuple(int(s) for s in data["level_sizes"]),
+                root_index=got[1],
+                position_offset_m=(float(data["offset"][0]), float(data["offset"][1])),
+            )
     w = world if world is not None else default_world(scenario)
     t_build = time.perf_counter()
     base = initial_roots(scenario, est, ev.lattice)
@@ -342,7 +350,7 @@ def ground_truth(
     # the observation gate that yields one, which is still a state consistent with Ω(t).
     for off in gate_offsets(est, scenario.spec.observation.gate_sigmas):
         roots = base + np.r_[off, 0.0, 0.0]
-        leaves, root_idx, sizes = enumerate_lattice(
+        leaves, root_idx, tree, sizes = _enumerate(
             scenario, roots, est.t_s, w, ev.lattice, progress=progress
         )
         if len(leaves):
@@ -352,9 +360,8 @@ def ground_truth(
     if cacheable:
         _save(
             path,
-            trajectories=leaves,
+            **_entry_members(scenario, leaves, roots, root_idx, tree, sizes),
             roots=roots,
-            root_index=root_idx,
             t0_s=np.float64(est.t_s),
             build_seconds=np.float64(build),
             level_sizes=np.asarray(sizes, dtype=np.int64),

@@ -53,7 +53,7 @@ def _scan(q: np.ndarray, r: np.ndarray, eps: float, *, first_only: bool) -> np.n
     order, skeys, cell, ix0, iy0, ny = K.grid_index(r[:, -1], eps)
     order_t = K.check_order(q.shape[1])
     qkeys = K.bucket_keys(q, cell, order_t[: K.KEY_WAYPOINTS].copy())
-    qorder = np.argsort(qkeys, kind="stable")
+    qorder = np.argsort(qkeys)  # any order inside a bucket will do
     return K.first_cover_index(
         q,
         qorder,
@@ -69,6 +69,7 @@ def _scan(q: np.ndarray, r: np.ndarray, eps: float, *, first_only: bool) -> np.n
         first_only,
         order_t,
         K.MAX_BUCKET,
+        K.BOX_WAYPOINTS,
     )
 
 

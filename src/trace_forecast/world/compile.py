@@ -258,7 +258,7 @@ def _lane_grid(seg_a, seg_b, hw, seg_lane, grid: MapArrays) -> _Grid:
     hi = np.minimum(np.maximum(seg_a, seg_b) + r, grid.box[2:]).max(axis=0)
     box = np.r_[lo, np.maximum(hi, lo + 1e-3)]
     w, h = box[2] - box[0], box[3] - box[1]
-    cell = min(grid.cell_m, 0.5 * hw.min())
+    cell = min(grid.cell_m, 0.25 * hw.min())
     cell = max(cell, math.sqrt(w * h / _MAX_CELLS), 1e-3)
     return _Grid(box, float(cell), math.ceil(w / cell), math.ceil(h / cell))
 

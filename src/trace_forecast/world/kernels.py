@@ -93,10 +93,10 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit, part_layer,
-                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny, ls, li, lsimple, lin_s, lin_i, seg_a, seg_b,
-                 seg_lane, seg_flags, lane_hw, lane_dir, lane_channel, lane_speed, fast,
-                 out_bits, out_first):  # fmt: skip
+def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
+                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
+                 ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
+                 lane_dir, lane_channel, lane_speed, fast, out_bits, out_first):  # fmt: skip
     """Kernel 1: every check but COLREG, waypoint by waypoint; sets out_bits / out_first.
 
     At waypoint k: the speed column and the separation (waypoint k), the step k-1 -> k (so it
@@ -430,7 +430,8 @@ def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
                         hit = k
                         break
             elif (i == 1 and head_on) or (i == 3 and crossing and port_t > 0.0):
-                # r14 / r17: no net turn to port (CCW) beyond val while the encounter is active (to CPA).
+                # r14 / r17: no net turn to port (CCW) beyond val while the encounter is active
+                # (up to the CPA).
                 cum = 0.0
                 for k in range(1, min(kcpa + 1, limit)):
                     cum += _wrap(traj[b, k, 2] - traj[b, k - 1, 2])
@@ -439,8 +440,9 @@ def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
                         break
                 if i == 1 and hit < 0 and 0 < kcpa < T - 1 and kcpa < limit:
                     # r14: pass port to port: at CPA the observer is on the target's port side.
-                    side = _wrap(math.atan2(obs_traj[kcpa, 1] - traj[b, kcpa, 1],
-                                            obs_traj[kcpa, 0] - traj[b, kcpa, 0]) - traj[b, kcpa, 2])  # fmt: skip
+                    bx = obs_traj[kcpa, 0] - traj[b, kcpa, 0]
+                    by = obs_traj[kcpa, 1] - traj[b, kcpa, 1]
+                    side = _wrap(math.atan2(by, bx) - traj[b, kcpa, 2])
                     if side <= 0.0:
                         hit = kcpa
             elif i == 2 and crossing and port_t < 0.0:
@@ -466,17 +468,17 @@ def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
         out_first[b] = first
 
 
-def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit, part_layer,
-                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny, ls, li, lsimple, lin_s, lin_i, seg_a, seg_b,
-                 seg_lane, seg_flags, lane_hw, lane_dir, lane_channel, lane_speed, fast,
-                 out_bits, out_first):  # fmt: skip
+def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
+                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
+                 ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
+                 lane_dir, lane_channel, lane_speed, fast, out_bits, out_first):  # fmt: skip
     """Judge ``traj (B, T, 4)``; write reason bits and the first violating index (T if none).
 
     Batch kernels rather than one loop calling per-trajectory helpers: numba passes arrays to a
     helper with reference counting, which cost more than a short trajectory's checks."""
-    _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit, part_layer,
-                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny, ls, li, lsimple, lin_s, lin_i, seg_a, seg_b,
-                 seg_lane, seg_flags, lane_hw, lane_dir, lane_channel, lane_speed, fast,
-                 out_bits, out_first)  # fmt: skip
+    _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
+                 part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
+                 ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
+                 lane_dir, lane_channel, lane_speed, fast, out_bits, out_first)  # fmt: skip
     if (colreg[:, 0] > 0.5).any():
         _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first)

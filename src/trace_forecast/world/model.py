@@ -169,11 +169,11 @@ class WorldModel:
         first = np.zeros(B, dtype=np.int64)
         K.check_kernel(
             traj, kp, self._rp, self._rules.colreg, obs_traj, m.box, m.cell_m, m.nx, m.ny,
-            m.cell_start, m.cell_items, m.cell_full, m.cell_axis, m.cell_bit, m.part_layer, m.part_vstart, m.part_circle,
-            m.verts, m.normals, m.emin, m.emax, ln.box, ln.cell_m, ln.nx, ln.ny, ln.cell_start,
-            ln.cell_items, ln.cell_simple, ln.in_start, ln.in_items, ln.seg_a, ln.seg_b,
-            ln.seg_lane, ln.seg_flags, ln.lane_halfw, ln.lane_dir, ln.lane_channel, ln.lane_speed,
-            fast, bits, first,
+            m.cell_start, m.cell_items, m.cell_full, m.cell_axis, m.cell_bit, m.part_vstart,
+            m.part_circle, m.verts, m.normals, m.emin, m.emax, ln.box, ln.cell_m, ln.nx, ln.ny,
+            ln.cell_start, ln.cell_items, ln.cell_simple, ln.in_start, ln.in_items, ln.seg_a,
+            ln.seg_b, ln.seg_lane, ln.seg_flags, ln.lane_halfw, ln.lane_dir, ln.lane_channel,
+            ln.lane_speed, fast, bits, first,
         )  # fmt: skip
         if observations:
             ob_bits, ob_first = self._observation_check(traj, float(t0_s), observations)

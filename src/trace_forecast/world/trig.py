@@ -1,8 +1,9 @@
-"""sin and cos together, for the world model's kernels: within 1 ulp, about 4x faster than two
-libm calls under numba.
+"""sin and cos together, for the world model's kernels: within 1 ulp of libm, and cheaper than
+its two calls under numba (about 10 ns against 17 ns for a random heading on the development
+machine; the kernels call it in a loop of independent headings, where it overlaps better).
 
-Headings are the kernels' only trigonometry and cost more than every other check together when
-each call goes to libm (about 12 ns each). This is the musl / fdlibm scheme: reduce the argument
+Headings are the kernels' only trigonometry, which cost more than every other check together
+when each call went to libm. This is the musl / fdlibm scheme: reduce the argument
 by pi/2 (Cody-Waite, pi/2 in three parts, so the reduced argument is good to about 118 bits for
 |x| < 1e5) and evaluate the fdlibm minimax kernels on [-pi/4, pi/4] with the reduction's tail.
 Arguments with |x| >= 1e5 (and non-finite ones) go to libm.
