@@ -1,21 +1,25 @@
-"""The critic's training loss L = α·L_feas + β·L_div (paper eq. in §IV-B), differentiable in torch.
+"""The critic's training loss terms (paper §IV-B: L = α·L_feas + β·L_div), differentiable in torch.
 
-L_feas is a smooth surrogate of the world model's F on the waypoints of Ξ*: squared hinges on the
-footprint's signed distance to the navigable boundary, obstacles and restricted zones (sampled from
-the scenario raster at the footprint's corners, edge midpoints and centre), on speed outside the
-limits, on distance from the observations beyond their gate, and on the rules that apply:
+L_feas is a smooth surrogate of the world model's F on the waypoints of Ξ*: Huber-squared hinges on
+the footprint's signed distance to the navigable boundary, obstacles and restricted zones (sampled
+from the scenario raster at the footprint's corners, edge midpoints and centre), on speed outside
+the limits, on distance from the observations beyond their gate, and on the rules that apply
+(parameters as :func:`trace_forecast.world.rules.rule_params` reads them):
 
-* ``sep.observer``: centre distance to the observer below the minimum separation;
-* ``road.wrong_way`` / ``road.oncoming_lane``: heading against the travel direction of the lane
-  the centre is in (the checker allows a short overtaking stint; the surrogate does not);
-* ``colreg.r9``: in a two-way channel, the centre on the port half (relative to own heading);
-* ``colreg.r14`` / ``colreg.r17``: net heading change to port beyond 0.2 rad.
+* ``sep.observer``: centre distance to the observer below ``min_sep_m`` (``colreg.r13``, keep
+  clear while overtaking, is approximated by raising it to ``clear_m``);
+* ``road.wrong_way`` / ``road.oncoming_lane``: inside a directed lane and agreeing with none of
+  the lanes there (the checker's ``max_contraflow_s`` allowance is not reproduced);
+* ``colreg.r9``: in a two-way channel, the centre beyond ``port_tolerance_m`` on the port half;
+* ``colreg.r14`` / ``colreg.r17``: net turn to port beyond ``max_port_deg`` up to the closest
+  approach; r14 also passes port to port. Applied whenever the rule is (conservative: the
+  checker's encounter classification is not reproduced).
 
-``colreg.r13`` and ``r15`` (geometry of who crosses ahead of whom) have no surrogate: the exact
-checker filters them. Acceleration and curvature need none: Ξ* comes out of the kinematic model.
-L_div rewards each head's max-over-time distance from the parent up to a margin (in units of the
-task's ε) and its distance to the nearest other head or the parent, so the K heads do not collapse
-onto one manoeuvre (they did, onto "stop", with a mean pairwise term).
+``colreg.r15`` has no surrogate: the exact checker filters it. Acceleration and curvature need
+none: Ξ* comes out of the kinematic model. L_div rewards each head's max-over-time distance from
+the parent up to a margin (in units of the task's ε) and its distance to the nearest other head
+or the parent, so the K heads do not collapse onto one manoeuvre (they did, onto "stop", with a
+mean pairwise term). The fit term to verified alternatives is in :mod:`.targets`.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
-"""Training N_φ on randomised task variants: L = α·L_feas + β·L_div, Adam, checkpoints, resume.
+"""Training N_φ on randomised task variants: L = α·L_feas + β·L_div + γ·L_fit (docs/critic.md),
+AdamW, checkpoints, resume.
 
 Determinism: the data set comes from ``seed``; each step draws its batch from
 ``default_rng([seed, step])``, so a resumed run draws exactly what an uninterrupted one would.
-A checkpoint ``train_state.pt`` (model, optimiser, step, loss history; tensors and numbers only, read
+A checkpoint ``train_state.pt`` (model, optimiser, schedule, step, loss history; tensors and numbers only, read
 back with ``weights_only=True``) is written every ``ckpt_every`` steps; ``resume=True`` continues from
 it. At the end ``critic.pt`` + ``critic.json`` (config, sha256, how it was trained) are written.
 """
