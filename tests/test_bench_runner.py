@@ -202,3 +202,11 @@ def test_claims_state_what_the_numbers_say():
     assert "NOT above all" in text  # CoT's 60 % beats TRACE's 47 %
     assert "coverage/oracle 0.94 (≥ 0.9)" in text
     assert "40.0% → 10.0% (falling)" in text and "1.0 → 3.0 (rising)" in text
+
+
+def test_table2_lists_every_generator_method_trace_first(tmp_path):
+    c = cfg(tmp_path, tasks=("T1",), methods=("cot", "trace", "cv"), runs=1)
+    run_bench(c, progress=False)
+    text = (tmp_path / "table2_invalid.md").read_text()
+    assert text.index("**trace**") < text.index("**cot**") and "**cv**" not in text
+    assert "| M1 |" in text and "| M5 |" in text

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -16,6 +17,7 @@ from trace_forecast.critic.toy import toy_marine_spec, toy_road_spec, toy_scenar
 from trace_forecast.critic.train import batch_loss, train_critic  # noqa: E402
 
 TINY = CriticConfig(k_heads=4, d_model=16, n_heads=2, n_layers=1, raster_px=8, patch_px=4)
+TINY_Z = dataclasses.replace(TINY, noise_dim=3)
 TOYS = {"m": toy_marine_spec(), "r": toy_road_spec()}
 
 
@@ -77,9 +79,39 @@ def test_loss_decreases_on_a_fixed_batch():
     assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 0.05, losses
 
 
+def test_noise_input_is_deterministic_per_call_but_differs_across_parents():
+    torch.manual_seed(0)
+    sc = toy_scenario("marine")
+    vd = variant_data(sc, "m", np.random.default_rng(4), n_eps=1, per_start=4)
+    assert CounterfactualCritic(TINY).noise(vd.parents[:2], 0.0) is None
+    c = CounterfactualCritic(TINY_Z)
+    with torch.no_grad():  # a visible noise branch (its last layer starts near zero)
+        c.net.noise_head[-1].weight.normal_(std=0.5)
+    p = np.repeat(vd.parents[:1], 2, axis=0)  # the same parent twice in one batch
+    cf = c.counterfactuals(sc, p, 0.0)
+    np.testing.assert_array_equal(cf, c.counterfactuals(sc, p, 0.0))  # same call, same output
+    gap = np.abs(cf[0] - cf[1])[..., :2].max()
+    assert gap > 1e-3, gap  # identical parents get different draws, so different counterfactuals
+    z = c.noise(p, 0.0)
+    assert z.shape == (2, TINY_Z.k_heads, 3) and z.dtype == np.float32
+    assert not np.array_equal(z, c.noise(p, 1.0))  # t0 is part of the seed
+    with torch.inference_mode(), pytest.raises(ValueError, match="noise input"):
+        c.net(*_net_inputs(c, sc, p), None)
+
+
+def _net_inputs(c, sc, p):
+    from trace_forecast.critic.model import local_raster, traj_features
+
+    ctx = c.scene(sc)
+    obs = sc.observer.states(sc.dt_s * np.arange(p.shape[1]))[None, :, :2].repeat(len(p), 0)
+    feats = torch.from_numpy(traj_features(p, obs, ctx["reach_m"], sc.limits.max_speed_mps))
+    lmap = local_raster(ctx["st"].grid, ctx["st"].extent, p, ctx["reach_m"], c.cfg)
+    return feats, lmap, ctx["rule_ids"], None
+
+
 def test_resume_continues_exactly(tmp_path):
     kw = {
-        "cfg": TINY,
+        "cfg": TINY_Z,  # the noise path too: the draws come from the step's generator
         "specs": TOYS,
         "batch_per_family": 4,
         "n_variants": 1,

@@ -6,7 +6,8 @@
 * ``table2_invalid.md``: TRACE's invalid % per update M1..M5 × task (paper Table II), and the same
   for every generator method below it.
 * ``fig3_generator_valid.png``: generator-only valid count per update, per method (paper Fig. 3).
-* ``fig4_qualitative.png``: each method's hypotheses on T2 and T5 (paper Fig. 4), run 0, M1.
+* ``fig4_qualitative.png``: each method's hypotheses on T2 and T5 (paper Fig. 4), run 0, M2 (the
+  first update at which TRACE's memory and observation pruning act; fixed before any results).
 """
 
 from __future__ import annotations
@@ -123,8 +124,8 @@ def fig3(rows: list[dict[str, Any]], methods: tuple[str, ...], path: Path) -> No
     plt.close(fig)
 
 
-def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5")) -> bool:
-    """Each method's hypotheses on T2 and T5 (run 0, M1) rendered by viz; False if impossible."""
+def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5"), update: int = 2) -> bool:
+    """Each method's hypotheses on T2 and T5 (run 0, update M2) rendered by viz; False if impossible."""
     from .episode import ground_truths, run_method_episode
     from .toolkit import resolve_toolkit
 
@@ -143,12 +144,12 @@ def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5")) -> bool:
         len(tasks),
         len(cfg.methods),
         squeeze=False,
-        figsize=(2.6 * len(cfg.methods), 2.6 * len(tasks)),
+        figsize=(4.0 * len(cfg.methods), 3.2 * len(tasks)),
     )
     for i, t in enumerate(tasks):
         sc = tk.make_scenario(t)
         ep = tk.make_episode(sc, 0)
-        gts = ground_truths(sc, ep, tk, n_updates=1)
+        gts = ground_truths(sc, ep, tk, n_updates=update)
         for j, m in enumerate(cfg.methods):
             run = run_method_episode(
                 t,
@@ -159,22 +160,24 @@ def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5")) -> bool:
                 toolkit=tk,
                 gts=gts,
                 keep=True,
-                n_updates=1,
+                n_updates=update,
             )
-            rec = run.records[0]
+            rec = run.records[update - 1]
             png = tk.render_scene(
                 sc,
                 episode=ep,
-                update_index=0,
+                update_index=update - 1,
                 hypotheses=rec.result.hypotheses[rec.result.feasible],
-                ground_truth=gts[0].trajectories,
+                ground_truth=gts[update - 1].trajectories,
                 show_truth=True,
                 out=None,
             )
             ax = axes[i][j]
             ax.imshow(plt.imread(io.BytesIO(png), format="png"))
             ax.set_axis_off()
-            ax.set_title(f"{t} {m}: cov {100 * rec.row['coverage']:.0f}%", fontsize=8)
+            ax.set_title(
+                f"{t} M{update} {m}: coverage {100 * rec.row['coverage']:.0f}%", fontsize=11
+            )
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -206,8 +209,8 @@ def write_report(cfg: Any, store: Any) -> dict[str, Path]:
         m for m in gen_methods if not m.startswith("trace")
     ]
     paths["claims"] = out / "claims.md"
-    lead = "trace" if any(r["method"] == "trace" for r in rows) else "trace-nocritic"
-    paths["claims"].write_text(f"Proposer: `{proposer}`\n\n" + claims(rows, lead) + "\n")
+    head = "trace" if any(r["method"] == "trace" for r in rows) else "trace-nocritic"
+    paths["claims"].write_text(f"Proposer: `{proposer}`\n\n" + claims(rows, head) + "\n")
     paths["table2"].write_text(
         f"Proposer: `{proposer}`. Invalid % = share of everything the generator (and, for "
         "TRACE, the critic) produced in an update that the world model rejected.\n\n"

@@ -75,7 +75,12 @@ def _make_proposer(spec: str, base_url: str | None = None, seed: int = 0) -> Any
 def _load_critic() -> Any:
     from ..errors import require
 
-    require("torch", "critic", "the TRACE counterfactual critic")
+    torch = require("torch", "critic", "the TRACE counterfactual critic")
+    # The critic is a small network called on batches of ~10²: intra-op threads only add
+    # synchronisation, and on a busy machine they thrash (measured on the 2-core dev box with one
+    # other job: TRACE's own time per update 1.4-2.1 s with torch's default threads, 77-83 ms with
+    # one). Bench workers are separate processes, so one thread each is also the right share.
+    torch.set_num_threads(1)
     from ..critic import load_critic
 
     return load_critic()

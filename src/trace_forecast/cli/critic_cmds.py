@@ -23,12 +23,18 @@ def train(
     resume: bool = typer.Option(False, help="continue from DIR/train_state.pt"),
     threads: int = typer.Option(0, help="torch CPU threads (0: torch's default)"),
     variants: int = typer.Option(6, help="randomised variants per task family"),
+    noise_dim: int = typer.Option(8, help="per-head latent noise width (0: deterministic heads)"),
+    road_margin: float = typer.Option(
+        0.25, help="surrogate clearance on roads, fraction of the footprint width"
+    ),
     json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
 ) -> None:
     """Train the critic on randomised variants of the five tasks; writes critic.pt + critic.json."""
+    from ..critic.config import CriticConfig
     from ..critic.train import train_critic
 
     res = train_critic(
+        cfg=CriticConfig(noise_dim=noise_dim, road_margin_frac=road_margin),
         steps=steps,
         seed=seed,
         out_dir=out,

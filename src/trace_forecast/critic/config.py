@@ -55,6 +55,11 @@ class CriticConfig:
         div_margin_eps: distance from the parent rewarded up to this many ε.
         head_div_weight: weight of the among-heads diversity term inside L_div.
         fit_weight: weight of the fit to verified alternatives (:mod:`.targets`); 0 turns it off.
+        noise_dim: width of the per-head latent noise input (0: none, the heads are deterministic
+            functions of the parent). With it the fit term is an implicit-MLE set loss: similar
+            parents get different draws, so their counterfactuals do not coincide.
+        road_margin_frac: surrogate clearance on road tasks, as a fraction of the footprint width
+            (marine tasks keep 0.1).
     """
 
     k_heads: int = 8
@@ -73,6 +78,8 @@ class CriticConfig:
     div_margin_eps: float = 5.0
     head_div_weight: float = 1.0
     fit_weight: float = 1.0
+    noise_dim: int = 0
+    road_margin_frac: float = 0.1
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -10,7 +10,8 @@ are kinematically feasible and differ only in where they go). The exact world mo
 Per task: ``accept_rate`` (accepted / generated), ``mean_distance_m`` (max-over-time distance of an
 accepted counterfactual from its parent), ``novel_coverage_per_sample`` (Γ* members covered by
 accepted counterfactuals but by no feasible parent, / samples), the same for the baseline, and
-their ratio.
+their ratio, and ``novel_upper_bound_per_sample`` (the Γ* members no parent covers / samples: what
+a perfect sampler would reach; where it is below twice the baseline, a 2x target is out of reach).
 """
 
 from __future__ import annotations
@@ -167,5 +168,9 @@ def _summarise(tot: dict[Any, list[dict]], n_updates: int, seconds: float) -> di
     res["parent_coverage"] = _agg(tot["critic"], "parent_covered") / max(
         _agg(tot["critic"], "gt_size"), 1.0
     )
+    # No sampler can beat this: every Γ* member no parent covers, once, over the samples.
+    res["novel_upper_bound_per_sample"] = (
+        _agg(tot["critic"], "gt_size") - _agg(tot["critic"], "parent_covered")
+    ) / max(_agg(tot["critic"], "samples"), 1.0)
     res["seconds"] = round(seconds, 1)
     return res

@@ -69,6 +69,14 @@ class CriticNet(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(2 * d, 2 * d), nn.GELU(), nn.Linear(2 * d, cfg.k_heads * nb * 2)
         )
+        dz = cfg.noise_dim
+        # Noise branch: per head, (pooled, z_k) → extra profile coefficients. Trained with the
+        # nearest-head fit loss this is implicit maximum likelihood over the verified alternatives.
+        self.noise_head = (
+            nn.Sequential(nn.Linear(2 * d + dz, 2 * d), nn.GELU(), nn.Linear(2 * d, nb * 2))
+            if dz > 0
+            else None
+        )
         nn.init.normal_(self.traj_pos, std=0.02)
         nn.init.normal_(self.map_pos, std=0.02)
         # Start near "no offset" but with heads already apart, so L_div has a direction per head.
@@ -81,9 +89,10 @@ class CriticNet(nn.Module):
         local_map: torch.Tensor,
         rule_ids: torch.Tensor,
         rule_text: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``traj (B, T, 8)``, ``local_map (B, 14, G, G)``, ``rule_ids (R,)`` [, ``rule_text (R, 384)``]
-        → latent control offsets ``(B, K, T-1, 2)``."""
+        [, ``noise (B, K, noise_dim)``] → latent control offsets ``(B, K, T-1, 2)``."""
         B, T, _ = traj.shape
         tp = self.cfg.traj_patch
         # Trajectory patches of tp waypoints (the last one repeated to fill): 3x fewer tokens.
@@ -103,7 +112,13 @@ class CriticNet(nn.Module):
         # manoeuvres are a few control phases, not per-step jitter.
         q = self.out_norm(q)
         pooled = torch.cat([q[:, 0], q.mean(dim=1)], dim=-1)
-        coef = self.head(pooled).view(B, self.cfg.k_heads, self.cfg.n_basis, 2)
+        K, nb = self.cfg.k_heads, self.cfg.n_basis
+        coef = self.head(pooled).view(B, K, nb, 2)
+        if self.noise_head is not None:
+            if noise is None:
+                raise ValueError("this critic has a noise input: pass noise (B, K, noise_dim)")
+            zin = torch.cat([pooled[:, None].expand(B, K, -1), noise.to(pooled.dtype)], dim=-1)
+            coef = coef + self.noise_head(zin).view(B, K, nb, 2)
         return torch.einsum("bknc,tn->bktc", coef, hat_basis(T - 1, self.cfg.n_basis, q.device))
 
 

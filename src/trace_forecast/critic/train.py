@@ -56,9 +56,12 @@ def default_specs() -> dict[str, dict[str, Any]]:
 
 
 def batch_loss(
-    critic, vd: VariantData, idx: np.ndarray, n_points: int
+    critic, vd: VariantData, idx: np.ndarray, n_points: int, noise: np.ndarray | None = None
 ) -> tuple[Any, dict[str, float]]:
-    """L on parents ``vd.parents[idx, :n_points]`` (a torch scalar) and its parts for logging."""
+    """L on parents ``vd.parents[idx, :n_points]`` (a torch scalar) and its parts for logging.
+
+    ``noise (len(idx), K, noise_dim)``: the heads' latent draws (fresh ones every step in
+    training); None: the critic's deterministic per-call draws."""
     import torch
 
     from .loss import diversity_loss, feasibility_terms
@@ -69,7 +72,7 @@ def batch_loss(
     B, T, _ = par.shape
     K = cfg.k_heads
     dev = critic.device
-    off = critic.latent_offsets(sc, par, vd.t0_s[idx])
+    off = critic.latent_offsets(sc, par, vd.t0_s[idx], noise)
     u = critic.controls(sc, par, off).reshape(B * K, T - 1, 2)
     init = torch.from_numpy(np.repeat(par[:, 0], K, axis=0).astype(np.float32)).to(dev)
     states = rollout_torch(init, u, sc.dt_s, sc.limits)
@@ -77,7 +80,9 @@ def batch_loss(
     obs_xy = torch.from_numpy(
         np.repeat(vd.observer_xy[idx, :n_points], K, axis=0).astype(np.float32)
     )
-    terms = feasibility_terms(st, states, observer_xy=obs_xy.to(dev))
+    # Roads: a wider clearance (lanes are 3.5 m; the raster's lane edges are soft at junctions).
+    margin = cfg.road_margin_frac * sc.footprint[1] if sc.domain == "road" else None
+    terms = feasibility_terms(st, states, observer_xy=obs_xy.to(dev), margin_m=margin)
     # log1p per trajectory: linear for small violations (what the critic can repair), bounded for a
     # hopeless parent far off the map, which would otherwise dominate the batch.
     feas = torch.log1p(torch.stack(list(terms.values())).sum(0)).mean()
@@ -203,7 +208,14 @@ def train_critic(
             vd = data[fam][rng.integers(len(data[fam]))]
             n_pts_f = min(n_pts, vd.parents.shape[1])
             idx = rng.integers(0, len(vd.parents), batch_per_family)
-            loss, parts = batch_loss(critic, vd, idx, n_pts_f)
+            z = (
+                rng.standard_normal((batch_per_family, cfg.k_heads, cfg.noise_dim)).astype(
+                    np.float32
+                )
+                if cfg.noise_dim > 0
+                else None
+            )
+            loss, parts = batch_loss(critic, vd, idx, n_pts_f, z)
             (loss / len(fams)).backward()
             logs += np.array([parts["loss"], parts["feas"], parts["div"], parts["fit"]]) / len(fams)
         torch.nn.utils.clip_grad_norm_(critic.net.parameters(), 1.0)
@@ -224,7 +236,10 @@ def train_critic(
     critic.net.to("cpu")
     torch.save(critic.net.state_dict(), out / WEIGHTS_NAME)
     info = {
-        "command": f"trace-forecast critic train --steps {steps} --seed {seed} --out {out}",
+        "command": (
+            f"trace-forecast critic train --steps {steps} --seed {seed} --out {out} "
+            f"--noise-dim {cfg.noise_dim} --road-margin {cfg.road_margin_frac}"
+        ),
         "steps": steps,
         "seed": seed,
         "families": fams,
