@@ -27,6 +27,12 @@ def train(
     road_margin: float = typer.Option(
         0.25, help="surrogate clearance on roads, fraction of the footprint width"
     ),
+    batch_div: float = typer.Option(
+        1.0, help="weight of the across-the-batch spread in L_div (0: per-parent diversity only)"
+    ),
+    group_batches: float = typer.Option(
+        0.5, help="fraction of batches drawn from one update's parents"
+    ),
     json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
 ) -> None:
     """Train the critic on randomised variants of the five tasks; writes critic.pt + critic.json."""
@@ -34,7 +40,12 @@ def train(
     from ..critic.train import train_critic
 
     res = train_critic(
-        cfg=CriticConfig(noise_dim=noise_dim, road_margin_frac=road_margin),
+        cfg=CriticConfig(
+            noise_dim=noise_dim,
+            road_margin_frac=road_margin,
+            batch_div_weight=batch_div,
+            group_batch_frac=group_batches,
+        ),
         steps=steps,
         seed=seed,
         out_dir=out,

@@ -15,12 +15,14 @@ app = typer.Typer(
 
 def _register() -> None:
     # Each stage owns its commands; importing a module adds them to `app`.
-    from . import world_cmds  # noqa: F401
-    from . import check_cmds  # noqa: F401
-    from . import gt_cmds  # noqa: F401
-    from . import propose_cmds  # noqa: F401
-    from . import critic_cmds  # noqa: F401
-    from . import run_cmds  # noqa: F401
+    from . import (
+        check_cmds,  # noqa: F401
+        critic_cmds,  # noqa: F401
+        gt_cmds,  # noqa: F401
+        propose_cmds,  # noqa: F401
+        run_cmds,  # noqa: F401
+        world_cmds,  # noqa: F401
+    )
 
 
 _register()

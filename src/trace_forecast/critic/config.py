@@ -58,6 +58,9 @@ class CriticConfig:
         noise_dim: width of the per-head latent noise input (0: none, the heads are deterministic
             functions of the parent). With it the fit term is an implicit-MLE set loss: similar
             parents get different draws, so their counterfactuals do not coincide.
+        batch_div_weight: weight of the across-the-batch spread inside L_div (:func:`.loss.batch_spread`).
+        group_batch_frac: fraction of training batches drawn from one update's parents (similar
+            parents, as the TRACE loop and the evaluation send them).
         road_margin_frac: surrogate clearance on road tasks, as a fraction of the footprint width
             (marine tasks keep 0.1).
     """
@@ -79,6 +82,8 @@ class CriticConfig:
     head_div_weight: float = 1.0
     fit_weight: float = 1.0
     noise_dim: int = 0
+    batch_div_weight: float = 0.0
+    group_batch_frac: float = 0.0
     road_margin_frac: float = 0.1
     extra: dict[str, Any] = field(default_factory=dict)
 

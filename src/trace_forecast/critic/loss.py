@@ -206,9 +206,14 @@ def feasibility_loss(st: SceneTensors, states: torch.Tensor, **kw) -> torch.Tens
 
 
 def diversity_loss(
-    parents_xy: torch.Tensor, children_xy: torch.Tensor, margin_m: float, head_weight: float
+    parents_xy: torch.Tensor,
+    children_xy: torch.Tensor,
+    margin_m: float,
+    head_weight: float,
+    batch_weight: float = 0.0,
 ) -> torch.Tensor:
-    """−(mean capped distance from the parent + head_weight · mean capped nearest-neighbour distance).
+    """−(mean capped distance from the parent + head_weight · mean capped nearest-neighbour distance
+    + batch_weight · :func:`batch_spread`).
 
     The second term is each head's distance to the nearest of {its parent, the other heads}: it is
     zero when heads coincide (all "stop"), so it rewards K *different* alternatives, each a new tube
@@ -229,7 +234,32 @@ def diversity_loss(
     d_kk = d_kk.masked_fill(eye, float("inf"))
     nn = torch.minimum(d_kk.amin(-1), d_par)
     r_nn = torch.clamp(nn / margin_m, max=1.0).mean()
-    return -(r_par + head_weight * r_nn)
+    out = -(r_par + head_weight * r_nn)
+    if batch_weight > 0 and children_xy.shape[0] > 1:
+        out = out - batch_weight * batch_spread(parents_xy, children_xy, margin_m)
+    return out
+
+
+def batch_spread(
+    parents_xy: torch.Tensor, children_xy: torch.Tensor, margin_m: float
+) -> torch.Tensor:
+    """Mean capped distance of each counterfactual to the nearest *other* trajectory of the batch
+    (every parent, every other parent's heads, its own other heads), in [0, 1].
+
+    Novel coverage counts a Γ* member once, so a counterfactual inside another parent's tube, or
+    inside another parent's counterfactual's tube, adds nothing. Trained on batches of similar
+    parents (one update's answers), this is the term that makes the heads of similar parents differ.
+    """
+    B, K, T, _ = children_xy.shape
+    flat = children_xy.reshape(B * K, T, 2)
+    allx = torch.cat([flat, parents_xy], dim=0)  # (B*K + B, T, 2)
+    diff = flat[:, None] - allx[None]
+    d = torch.sqrt((diff * diff).sum(-1) + 1e-9).amax(-1)  # (B*K, B*K + B)
+    n = B * K
+    self_mask = torch.zeros_like(d, dtype=torch.bool)
+    self_mask[torch.arange(n), torch.arange(n)] = True
+    d = d.masked_fill(self_mask, float("inf"))
+    return torch.clamp(d.amin(-1) / margin_m, max=1.0).mean()
 
 
 def observation_targets(

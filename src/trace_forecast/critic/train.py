@@ -92,6 +92,7 @@ def batch_loss(
         states.view(B, K, T, 4)[..., :2],
         cfg.div_margin_eps * st.epsilon_m,
         cfg.head_div_weight,
+        cfg.batch_div_weight,
     )
     # A small pull towards zero offsets keeps the latent controls out of tanh saturation.
     reg = 1e-3 * (off * off).mean()
@@ -103,6 +104,18 @@ def batch_loss(
         fit = fit_loss(states.view(B, K, T, 4)[..., :2], tgt, tm, cfg.div_margin_eps * st.epsilon_m)
         loss = loss + cfg.fit_weight * fit
     return loss, {"loss": loss.item(), "feas": feas.item(), "div": div.item(), "fit": fit.item()}
+
+
+def _batch_indices(
+    vd: VariantData, rng: np.random.Generator, n: int, group_frac: float
+) -> np.ndarray:
+    """``n`` parent indices: with probability ``group_frac`` all from one update (one start state,
+    similar parents, as TRACE and the evaluation send them), else from the whole variant."""
+    if group_frac > 0 and rng.uniform() < group_frac:
+        t0 = rng.choice(np.unique(vd.t0_s))
+        pool = np.flatnonzero(vd.t0_s == t0)
+        return rng.choice(pool, n, replace=len(pool) < n)
+    return rng.integers(0, len(vd.parents), n)
 
 
 def _save_state(path: Path, critic, opt, sched, step: int, history: list[list[float]]) -> None:
@@ -207,7 +220,7 @@ def train_critic(
         for fam in fams:
             vd = data[fam][rng.integers(len(data[fam]))]
             n_pts_f = min(n_pts, vd.parents.shape[1])
-            idx = rng.integers(0, len(vd.parents), batch_per_family)
+            idx = _batch_indices(vd, rng, batch_per_family, cfg.group_batch_frac)
             z = (
                 rng.standard_normal((batch_per_family, cfg.k_heads, cfg.noise_dim)).astype(
                     np.float32
@@ -238,7 +251,8 @@ def train_critic(
     info = {
         "command": (
             f"trace-forecast critic train --steps {steps} --seed {seed} --out {out} "
-            f"--noise-dim {cfg.noise_dim} --road-margin {cfg.road_margin_frac}"
+            f"--noise-dim {cfg.noise_dim} --road-margin {cfg.road_margin_frac} "
+            f"--batch-div {cfg.batch_div_weight} --group-batches {cfg.group_batch_frac}"
         ),
         "steps": steps,
         "seed": seed,

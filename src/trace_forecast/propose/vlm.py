@@ -23,6 +23,7 @@ import os
 import random
 import threading
 import time
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
@@ -75,7 +76,7 @@ class RawAnswer:
     output_tokens: int = 0
 
 
-class VLMProposer:
+class VLMProposer(ABC):
     """Base class of the VLM backends (see the module docstring for the failure policy).
 
     Args:
@@ -144,12 +145,13 @@ class VLMProposer:
         self._rng = random.Random(self.seed)
 
     # --- what a backend provides ------------------------------------------------------------
-    def _create_client(self) -> Any:
-        raise NotImplementedError
+    @abstractmethod
+    def _create_client(self) -> Any: ...
 
+    @abstractmethod
     def _complete(self, call: Call, use_schema: bool) -> RawAnswer:
         """Send one attempt (no retries); raise the SDK's exception on failure."""
-        raise NotImplementedError
+        ...
 
     def _timeout_types(self) -> tuple[type[BaseException], ...]:
         return (TimeoutError,)

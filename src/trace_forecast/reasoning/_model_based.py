@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from typing import Any
 
 import numpy as np
@@ -37,8 +38,8 @@ class ModelBased(Strategy):
     def __init__(self, world: Any, proposer: Any = None) -> None:
         super().__init__(world, None)
 
-    def _candidates(self, ctx: UpdateContext) -> np.ndarray:
-        raise NotImplementedError
+    @abstractmethod
+    def _candidates(self, ctx: UpdateContext) -> np.ndarray: ...
 
     def _forecast(self, ctx: UpdateContext) -> tuple[np.ndarray, np.ndarray]:
         cands = self._candidates(ctx)

@@ -16,6 +16,7 @@ observer's state and the observation history. Γ* and the true future never ente
 from __future__ import annotations
 
 import time
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -91,7 +92,7 @@ class UpdateResult:
         return self.rejected / self.generated if self.generated else 0.0
 
 
-class Strategy:
+class Strategy(ABC):
     """Base class: holds the slots and budgets, counts calls and checks, and cuts outputs to N.
 
     Subclasses implement :meth:`_forecast` and return full-horizon candidates ``(M, T + 1, 4)``
@@ -108,7 +109,7 @@ class Strategy:
         self._acc: dict[str, Any] = {}
 
     # --- lifecycle ------------------------------------------------------------------------
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - stateless strategies need no reset; stateful ones override
         """Forget everything from a previous episode."""
 
     def update(self, ctx: UpdateContext) -> UpdateResult:
@@ -150,9 +151,10 @@ class Strategy:
             extra=dict(a["extra"]),
         )
 
+    @abstractmethod
     def _forecast(self, ctx: UpdateContext) -> tuple[np.ndarray, np.ndarray | None]:
         """Full-horizon candidates ``(M, T + 1, 4)`` and F's verdict on them (None: base checks)."""
-        raise NotImplementedError
+        ...
 
     # --- shared helpers -------------------------------------------------------------------
     def check(self, batch: np.ndarray, t0_s: float, observations: Any = None):

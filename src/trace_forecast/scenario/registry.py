@@ -46,7 +46,9 @@ def resolve_id(name: str) -> str:
     matches = [i for i in ids if (m := _ID.match(i)) and m["short"].lower() == name.lower()]
     if not matches:
         raise ScenarioError(
-            name, "id", f"no built-in scenario with this id; choose one of {', '.join(ids)} or pass a YAML path"
+            name,
+            "id",
+            f"no built-in scenario with this id; choose one of {', '.join(ids)} or pass a YAML path",
         )
     return max(matches, key=lambda i: int(_ID.match(i)["version"]))
 

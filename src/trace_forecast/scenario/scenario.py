@@ -72,7 +72,9 @@ class Lane:
         return shapely.LineString(self.centerline).buffer(self.width_m / 2, cap_style="flat")
 
 
-def shape_to_polygon(shape: PolygonSpec | CircleSpec | RectSpec, *, inscribed: bool = False) -> Polygon:
+def shape_to_polygon(
+    shape: PolygonSpec | CircleSpec | RectSpec, *, inscribed: bool = False
+) -> Polygon:
     """A layer shape as a shapely polygon [m]; circles become 32-gons (see :class:`CircleSpec`)."""
     if isinstance(shape, PolygonSpec):
         return Polygon(shape.exterior, shape.holes)
@@ -126,9 +128,7 @@ class ObserverPath:
         u = ((d - cum[idx]) / seg)[..., None]
         pos = p0 + u * (p1 - p0)
         hd = np.arctan2(p1[..., 1] - p0[..., 1], p1[..., 0] - p0[..., 0])
-        return np.concatenate(
-            [pos, hd[..., None], np.full(t.shape + (1,), self.speed_mps)], axis=-1
-        )
+        return np.concatenate([pos, hd[..., None], np.full((*t.shape, 1), self.speed_mps)], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -196,7 +196,11 @@ class Scenario:
 
     @cached_property
     def _geojson_layers(self) -> dict[str, list[Polygon]]:
-        return _load_geojson_layers(self.spec.map.geojson, self.source) if self.spec.map.geojson else {}
+        return (
+            _load_geojson_layers(self.spec.map.geojson, self.source)
+            if self.spec.map.geojson
+            else {}
+        )
 
     def _layer(self, name: str, inscribed: bool) -> list[Polygon]:
         shapes = getattr(self.spec.map, name)

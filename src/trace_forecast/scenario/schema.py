@@ -85,7 +85,9 @@ class MapSpec(_Model):
     @classmethod
     def _bounds_ordered(cls, v: tuple[float, float, float, float]):
         if not (v[0] < v[2] and v[1] < v[3]):
-            raise ValueError("bounds must be [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax")
+            raise ValueError(
+                "bounds must be [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax"
+            )
         return v
 
 
@@ -174,7 +176,9 @@ class ObservationSpec(_Model):
     position_sigma_m: float = Field(ge=0)
     dropout_prob: float = Field(default=0.0, ge=0, lt=1)
     n_updates: int = Field(default=5, ge=1)
-    gate_sigmas: float = Field(default=3.0, gt=0)  # consistency gate: |p - z| <= gate_sigmas * sigma
+    gate_sigmas: float = Field(
+        default=3.0, gt=0
+    )  # consistency gate: |p - z| <= gate_sigmas * sigma
 
     @model_validator(mode="after")
     def _interval(self):
@@ -191,7 +195,9 @@ class LatticeSpec(_Model):
     curvature_levels: list[float] = Field(
         default_factory=lambda: [-1.0, -0.5, 0.0, 0.5, 1.0]
     )  # x 1 / min turn radius
-    heading_samples: int = Field(default=3, ge=1)  # initial-state samples across heading uncertainty
+    heading_samples: int = Field(
+        default=3, ge=1
+    )  # initial-state samples across heading uncertainty
     speed_samples: int = Field(default=3, ge=1)
     dedup_cell_m: float = Field(default=1.0, gt=0)
     dedup_heading_deg: float = Field(default=10.0, gt=0)

@@ -23,7 +23,11 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
 
 
 def arc_step(
-    state: np.ndarray, accel_mps2: np.ndarray, curvature_1pm: np.ndarray, dt_s: float, limits: Limits
+    state: np.ndarray,
+    accel_mps2: np.ndarray,
+    curvature_1pm: np.ndarray,
+    dt_s: float,
+    limits: Limits,
 ) -> np.ndarray:
     """One step for a batch: ``state (B, 4)`` [x, y, heading, speed] → next ``(B, 4)``."""
     x, y, h, v0 = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
@@ -46,9 +50,7 @@ def arc_step(
     return np.stack([x + dx, y + dy, wrap_angle(h + dh), v1], axis=1)
 
 
-def rollout(
-    initial: np.ndarray, controls: np.ndarray, dt_s: float, limits: Limits
-) -> np.ndarray:
+def rollout(initial: np.ndarray, controls: np.ndarray, dt_s: float, limits: Limits) -> np.ndarray:
     """Integrate controls from initial states.
 
     Args:
@@ -65,7 +67,9 @@ def rollout(
     if initial.ndim != 2 or initial.shape[1] != 4:
         raise ValueError(f"initial must be (B, 4), got {initial.shape}")
     if controls.ndim != 3 or controls.shape[2] != 2 or controls.shape[0] != initial.shape[0]:
-        raise ValueError(f"controls must be (B, T, 2) with B={initial.shape[0]}, got {controls.shape}")
+        raise ValueError(
+            f"controls must be (B, T, 2) with B={initial.shape[0]}, got {controls.shape}"
+        )
     out = np.empty((initial.shape[0], controls.shape[1] + 1, 4))
     out[:, 0] = initial
     for k in range(controls.shape[1]):  # loop over time only; vectorised over the batch
