@@ -9,6 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from trace_forecast.critic.loss import (  # noqa: E402
+    batch_spread,
     diversity_loss,
     feasibility_terms,
     scene_tensors,
@@ -112,6 +113,25 @@ def test_diversity_closed_form():
     r_par = np.mean([0, 0.5, 1.0])
     r_nn = np.mean([0.0, 0.5, 0.5])  # nearest of {parent, other heads}: 0, 1, 1 m
     assert got == pytest.approx(-(r_par + 0.5 * r_nn), abs=1e-4)
+
+
+def test_batch_spread_closed_form_and_coinciding_parents():
+    T = 3
+    parents = torch.zeros(2, T, 2)
+    parents[1, :, 0] = 10.0  # the second parent 10 m east
+    kids = torch.zeros(2, 2, T, 2)
+    kids[:, :, :, 0] = parents[:, None, :, 0]
+    kids[:, 0, :, 1], kids[:, 1, :, 1] = 1.0, 3.0  # heads 1 m and 3 m north of their parent
+    # Nearest other trajectory: 1 m (own parent), 2 m (own other head), for both parents.
+    assert batch_spread(parents, kids, 4.0).item() == pytest.approx(np.mean([0.25, 0.5]), abs=1e-4)
+    # Same parent twice with the same heads: each head coincides with the copy's head. The
+    # per-parent diversity term cannot see this; the batch term is zero.
+    same_p, same_k = parents[:1].repeat(2, 1, 1), kids[:1].repeat(2, 1, 1, 1)
+    assert batch_spread(same_p, same_k, 4.0).item() == pytest.approx(0.0, abs=1e-3)
+    per_parent = diversity_loss(same_p, same_k, 4.0, head_weight=1.0).item()
+    assert per_parent == pytest.approx(-(np.mean([0.25, 0.75]) + np.mean([0.25, 0.5])), abs=1e-4)
+    with_batch = diversity_loss(same_p, same_k, 4.0, head_weight=1.0, batch_weight=2.0).item()
+    assert with_batch == pytest.approx(per_parent, abs=1e-3)
 
 
 @pytest.mark.parametrize("task", ["T2", "T4"])

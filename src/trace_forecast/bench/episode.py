@@ -17,7 +17,11 @@ from ..reasoning.base import UpdateContext, UpdateResult
 from ..reasoning.registry import GENERATOR_METHODS, make_strategy
 from .toolkit import Toolkit, resolve_toolkit
 
-# The columns of results.csv, in order (DESIGN.md's public contract first).
+# The output sizes n of the coverage-vs-N curve (columns ``coverage_at_n`` / ``oracle_at_n``); each
+# is capped at the task's budget N: the value at n is the one at min(n, N) outputs.
+CURVE_NS: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64, 128)
+
+# The columns of results.csv, in order (DESIGN.md's public contract first; the curve last).
 COLUMNS: tuple[str, ...] = (
     "task",
     "method",
@@ -47,6 +51,8 @@ COLUMNS: tuple[str, ...] = (
     "edge_cases",
     "pruned",
     "seeds",
+    *(f"coverage_at_{n}" for n in CURVE_NS),
+    *(f"oracle_at_{n}" for n in CURVE_NS),
 )
 
 
@@ -121,6 +127,13 @@ class SharedGT:
     epsilon_m: float
     seconds: float
     oracle_coverage: float
+    # oracle@n for n in CURVE_NS, each capped at N (from the same greedy run as oracle_coverage).
+    oracle_curve: tuple[float, ...] = ()
+
+
+def curve_sizes(n_out: int) -> list[int]:
+    """``CURVE_NS`` capped at the output budget N: the number of outputs each curve column uses."""
+    return [min(n, int(n_out)) for n in CURVE_NS]
 
 
 def ground_truths(
@@ -138,8 +151,13 @@ def ground_truths(
         gt = tk.ground_truth(sc, episode.estimate(j), cache_dir)
         g = np.asarray(gt.trajectories, float)
         eps = float(gt.epsilon_m)
-        orc = float(tk.metrics.oracle_coverage(g, n, eps)) if len(g) else 0.0
-        out.append(SharedGT(gt, g, eps, float(getattr(gt, "seconds", math.nan)), orc))
+        # One greedy run gives oracle@n for every n (its picks for N start with its picks for n < N),
+        # so the curve costs nothing over oracle@N alone; oracle@N is the same number as before.
+        ns = sorted({*curve_sizes(n), n})
+        vals = tk.metrics.oracle_curve(g, ns, eps) if len(g) else np.zeros(len(ns))
+        at = dict(zip(ns, (float(v) for v in vals), strict=True))
+        curve = tuple(at[k] for k in curve_sizes(n))
+        out.append(SharedGT(gt, g, eps, float(getattr(gt, "seconds", math.nan)), at[n], curve))
     return out
 
 
@@ -221,7 +239,12 @@ def score(
     hit = bool(m.hit(true, good, eps)) if len(good) else False
     ade, fde = m.min_ade_fde(true, good) if len(good) else (math.nan, math.nan)
     ex = res.extra
-    return {
+    curve = coverage_curve(m, g, hyps, feas, eps, curve_sizes(n_out))
+    row_curve = {f"coverage_at_{k}": v for k, v in zip(CURVE_NS, curve, strict=True)}
+    row_curve.update(
+        {f"oracle_at_{k}": float(v) for k, v in zip(CURVE_NS, gt.oracle_curve, strict=False)}
+    )
+    return row_curve | {
         "update": ctx.update_index,
         "coverage": float(cov),
         "oracle_coverage": float(orc),
@@ -247,3 +270,44 @@ def score(
         "pruned": ex.get("pruned"),
         "seeds": ex.get("seeds"),
     }
+
+
+def prefix_order(hyps: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+    """Indices of the feasible outputs in the order the coverage-vs-N prefixes take them.
+
+    Farthest-point sampling on the max-waypoint distance, seeded with the first feasible output:
+    the order :func:`~trace_forecast.reasoning.selection.select_n` gives when it cuts more than N
+    feasible candidates to N (FPS of an FPS-chosen subset, seeded alike, picks it in the same order).
+    When a method had at most N feasible candidates select_n keeps them in the strategy's own order,
+    so they are ordered here by the same rule: every method's prefix means the same thing.
+    """
+    from ..reasoning.selection import farthest_point
+
+    pos = np.flatnonzero(np.asarray(feasible, bool))
+    if len(pos) <= 1:
+        return pos
+    # farthest_point returns arange when asked for all members; ask for all but one, add the last.
+    head = farthest_point(hyps[pos], len(pos) - 1)
+    last = np.setdiff1d(np.arange(len(pos)), head)
+    return pos[np.concatenate([head, last])]
+
+
+def coverage_curve(
+    metrics: Any,
+    gt_traj: np.ndarray,
+    hyps: np.ndarray,
+    feasible: np.ndarray,
+    epsilon_m: float,
+    sizes: list[int],
+) -> list[float]:
+    """Coverage of Γ* by the first n feasible outputs (in :func:`prefix_order`) for each n in sizes.
+
+    One scan for all n: for every Γ* member the smallest prefix rank of a hypothesis within ε; the
+    coverage at n is the share of members whose rank is < n (the exact criterion of ``coverage``).
+    """
+    order = prefix_order(hyps, feasible) if len(hyps) else np.zeros(0, int)
+    if len(gt_traj) == 0 or len(order) == 0:
+        return [0.0 for _ in sizes]
+    first = np.asarray(metrics.first_cover_index(gt_traj, hyps[order], epsilon_m))
+    first = np.where(first < 0, np.iinfo(np.int64).max, first)
+    return [float(np.mean(first < k)) for k in sizes]

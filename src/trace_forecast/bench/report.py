@@ -8,6 +8,9 @@
 * ``fig3_generator_valid.png``: generator-only valid count per update, per method (paper Fig. 3).
 * ``fig4_qualitative.png``: each method's hypotheses on T2 and T5 (paper Fig. 4), run 0, M2 (the
   first update at which TRACE's memory and observation pruning act; fixed before any results).
+* ``table_coverage_vs_n.md`` and ``fig_coverage_vs_n.png``: coverage of Γ* by the first n outputs
+  (n = 1, 2, 4, .., 128, capped at N; columns ``coverage_at_n``) per task × method, with oracle@n
+  (``oracle_at_n``) beside it; linked from ``table1_coverage.md``.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .episode import COLUMNS
+from .episode import COLUMNS, CURVE_NS
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
@@ -184,6 +187,137 @@ def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5"), update: in
     return True
 
 
+def _curve_points(
+    rows: list[dict[str, Any]], prefix: str, budget: int | None = None
+) -> list[tuple[int, float, float]]:
+    """(n, mean, std) of the ``{prefix}_at_n`` columns over rows, n capped at the budget N.
+
+    Columns past N repeat the value at N (see episode.CURVE_NS); they are folded into one point at
+    n = N, so a curve never shows a flat tail the method could not have reached. None: no cap.
+    """
+    out: list[tuple[int, float, float]] = []
+    seen: set[int] = set()
+    for n in CURVE_NS:
+        k = n if budget is None else min(n, budget)
+        if k in seen:
+            continue
+        mean, std = _ms([r.get(f"{prefix}_at_{n}") for r in rows])
+        if math.isnan(mean):
+            continue
+        seen.add(k)
+        out.append((k, mean, std))
+    return out
+
+
+def table_coverage_vs_n(
+    rows: list[dict[str, Any]], methods: tuple[str, ...], budgets: dict[str, int] | None = None
+) -> str:
+    """Coverage (%) of the first n outputs, mean ± std over runs and updates; oracle@n last.
+
+    ``budgets``: task → output budget N (caps n; None: the columns as they are).
+    """
+    budgets = budgets or {}
+    rows = [r for r in rows if r.get(f"coverage_at_{CURVE_NS[0]}") is not None]
+    if not rows:
+        return "No coverage_at_n columns in these results (stored before the curve existed)."
+    g = _group(rows, "task", "method")
+    parts = []
+    for t in sorted({r["task"] for r in rows}):
+        trows = [r for r in rows if r["task"] == t]
+        cap = budgets.get(t)
+        ns = [k for k, _, _ in _curve_points(trows, "oracle", cap)]
+        lines = [
+            f"**{t}**",
+            "",
+            "| method | " + " | ".join(f"n={k}" for k in ns) + " |",
+            "|" + "---|" * (len(ns) + 1),
+        ]
+        for m in _order({r["method"] for r in trows}, methods):
+            pts = {k: (a, b) for k, a, b in _curve_points(g[(t, m)], "coverage", cap)}
+            cells = [
+                f"{100 * pts[k][0]:.1f} ± {100 * pts[k][1]:.1f}" if k in pts else "" for k in ns
+            ]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        # Γ* and the oracle are per (task, run, update): one copy each, not one per method.
+        orc = list({(r["run"], r["update"]): r for r in trows}.values())
+        opts = {k: a for k, a, _ in _curve_points(orc, "oracle", cap)}
+        lines.append("| oracle@n | " + " | ".join(f"{100 * opts[k]:.1f}" for k in ns) + " |")
+        parts.append("\n".join(lines))
+    parts.append(
+        "Coverage of Γ* in % by the first n feasible outputs of each method (the prefix order is "
+        "in docs/strategies.md), mean ± std over runs and updates; n is capped at the output "
+        "budget N, so the last column is Table I's coverage. oracle@n: greedy set cover of Γ* "
+        "with n of its own members (mean over runs and updates)."
+    )
+    return "\n\n".join(parts)
+
+
+def fig_coverage_vs_n(
+    rows: list[dict[str, Any]],
+    methods: tuple[str, ...],
+    path: Path,
+    budgets: dict[str, int] | None = None,
+) -> bool:
+    """Mean coverage vs n per method (log2 x axis), oracle@n dashed; one panel per task.
+
+    False (nothing written) when no row has the curve columns.
+    """
+    budgets = budgets or {}
+    rows = [r for r in rows if r.get(f"coverage_at_{CURVE_NS[0]}") is not None]
+    tasks = sorted({r["task"] for r in rows})
+    if not tasks:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ms = _order({r["method"] for r in rows}, methods)
+    colours = {m: f"C{i % 10}" for i, m in enumerate(ms)}
+    fig, axes = plt.subplots(
+        1, len(tasks), figsize=(3.2 * len(tasks), 3.2), squeeze=False, sharey=True
+    )
+    g = _group(rows, "task", "method")
+    for ax, t in zip(axes[0], tasks, strict=True):
+        trows = [r for r in rows if r["task"] == t]
+        for m in ms:
+            pts = _curve_points(g.get((t, m), []), "coverage", budgets.get(t))
+            if pts:
+                ax.plot(
+                    [k for k, _, _ in pts],
+                    [100 * a for _, a, _ in pts],
+                    marker="o",
+                    ms=3,
+                    color=colours[m],
+                    label=m,
+                )
+        orc = list({(r["run"], r["update"]): r for r in trows}.values())
+        pts = _curve_points(orc, "oracle", budgets.get(t))
+        ax.plot(
+            [k for k, _, _ in pts], [100 * a for _, a, _ in pts], "k--", lw=1.2, label="oracle@n"
+        )
+        ax.set_xscale("log", base=2)
+        ax.set_xticks([k for k, _, _ in pts], [str(k) for k, _, _ in pts], fontsize=7)
+        ax.set_ylim(0, 102)
+        ax.set_title(t)
+        ax.set_xlabel("n outputs")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("coverage of Γ* [%]")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _budgets(cfg: Any, tasks: set[str]) -> dict[str, int]:
+    """Task → output budget N (``evaluation.n_hypotheses``), read from the scenarios."""
+    from .toolkit import resolve_toolkit
+
+    tk = resolve_toolkit(cfg.toolkit)
+    return {t: int(tk.make_scenario(t).spec.evaluation.n_hypotheses) for t in tasks}
+
+
 def write_report(cfg: Any, store: Any) -> dict[str, Path]:
     """Write every output of a bench from its store; returns name → path."""
     out = Path(cfg.out)
@@ -199,7 +333,20 @@ def write_report(cfg: Any, store: Any) -> dict[str, Path]:
     }
     write_csv(rows, paths["csv"])
     proposer = cfg.vlm
-    paths["table1"].write_text(f"Proposer: `{proposer}`\n\n" + table1(rows, cfg.methods) + "\n")
+    budgets = _budgets(cfg, {r["task"] for r in rows})
+    paths["curve_table"] = out / "table_coverage_vs_n.md"
+    paths["curve_table"].write_text(
+        f"Proposer: `{proposer}`\n\n" + table_coverage_vs_n(rows, cfg.methods, budgets) + "\n"
+    )
+    curve_fig = out / "fig_coverage_vs_n.png"
+    if cfg.figures and fig_coverage_vs_n(rows, cfg.methods, curve_fig, budgets):
+        paths["curve_fig"] = curve_fig
+    links = "Coverage against the output size n: [table_coverage_vs_n.md](table_coverage_vs_n.md)"
+    if "curve_fig" in paths:
+        links += ", ![coverage vs n](fig_coverage_vs_n.png)"
+    paths["table1"].write_text(
+        f"Proposer: `{proposer}`\n\n" + table1(rows, cfg.methods) + "\n\n" + links + "\n"
+    )
     gen_methods = [
         m
         for m in _order({r["method"] for r in rows}, cfg.methods)

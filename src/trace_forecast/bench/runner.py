@@ -39,6 +39,8 @@ class BenchConfig:
         base_url: OpenAI-compatible endpoint for the proposer.
         toolkit: ``"module:attribute"`` naming the stages (tests swap in fakes).
         figures: write the PNG figures (needs matplotlib).
+        updates: score only the first updates of each episode (short smoke benches and tests);
+            None: all of them (M1..M5). Not part of the store's key: keep one value per folder.
     """
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
@@ -52,12 +54,15 @@ class BenchConfig:
     base_url: str | None = None
     toolkit: str = DEFAULT_TOOLKIT
     figures: bool = True
+    updates: int | None = None
 
     def __post_init__(self) -> None:
         if self.executor not in ("local", "ray"):
             raise ValueError(f"executor must be 'local' or 'ray', got {self.executor!r}")
         if self.runs < 1 or self.workers < 1:
             raise ValueError("runs and workers must be at least 1")
+        if self.updates is not None and self.updates < 1:
+            raise ValueError(f"updates must be at least 1 (or None for all), got {self.updates}")
 
     def proposer_key(self, method: str) -> str:
         """The proposer a method's results are stored under (``none`` for model-based ones)."""
@@ -79,12 +84,19 @@ def group_job(
 
     tk = resolve_toolkit(cfg["toolkit"])
     sc = tk.make_scenario(task)
-    gts = ground_truths(sc, tk.make_episode(sc, run), tk)
+    gts = ground_truths(sc, tk.make_episode(sc, run), tk, n_updates=cfg.get("updates"))
     store = ResultStore(store_path) if store_path else None
     out = []
     for m in methods:
         rows = run_method_episode(
-            task, m, run, vlm=cfg["vlm"], base_url=cfg["base_url"], toolkit=tk, gts=gts
+            task,
+            m,
+            run,
+            vlm=cfg["vlm"],
+            base_url=cfg["base_url"],
+            toolkit=tk,
+            gts=gts,
+            n_updates=cfg.get("updates"),
         ).rows
         if store is not None:
             store.add(task, m, cfg["proposer_keys"][m], run, rows)
@@ -210,7 +222,13 @@ def run_bench(
     for t, m, r in todo:
         by_group.setdefault((t, r), []).append(m)
     keys = {m: cfg.proposer_key(m) for m in cfg.methods}
-    cfgd = {"vlm": cfg.vlm, "base_url": cfg.base_url, "toolkit": cfg.toolkit, "proposer_keys": keys}
+    cfgd = {
+        "vlm": cfg.vlm,
+        "base_url": cfg.base_url,
+        "toolkit": cfg.toolkit,
+        "proposer_keys": keys,
+        "updates": cfg.updates,
+    }
     # Remote Ray workers cannot see this disk; local ones (pool, inline, local Ray) can.
     store_path = None if (cfg.executor == "ray" and cfg.address) else str(store.path)
     ex = _executor(cfg)

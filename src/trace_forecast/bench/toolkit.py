@@ -27,7 +27,8 @@ class Toolkit:
             ``.epsilon_m``, ``.seconds``).
         make_proposer: ``(spec, base_url, seed) -> Proposer``.
         load_critic: ``() -> Critic`` (raises MissingExtra without torch).
-        metrics: a module-like object with ``coverage``, ``oracle_coverage``, ``hit``, ``min_ade_fde``.
+        metrics: a module-like object with ``coverage``, ``oracle_curve``, ``first_cover_index``,
+            ``hit``, ``min_ade_fde`` (evaluate.metrics).
         render_scene: the figure renderer (``viz.render.render_scene``) or None.
     """
 

@@ -241,7 +241,7 @@ def diversity_loss(
 
 
 def batch_spread(
-    parents_xy: torch.Tensor, children_xy: torch.Tensor, margin_m: float
+    parents_xy: torch.Tensor, children_xy: torch.Tensor, margin_m: float, stride: int = 3
 ) -> torch.Tensor:
     """Mean capped distance of each counterfactual to the nearest *other* trajectory of the batch
     (every parent, every other parent's heads, its own other heads), in [0, 1].
@@ -249,12 +249,15 @@ def batch_spread(
     Novel coverage counts a Γ* member once, so a counterfactual inside another parent's tube, or
     inside another parent's counterfactual's tube, adds nothing. Trained on batches of similar
     parents (one update's answers), this is the term that makes the heads of similar parents differ.
+    The max over time is taken every ``stride`` waypoints (the last one included): the all-pairs
+    tensor is ``(B·K, B·K + B, T / stride, 2)``, and at full resolution it tripled the step time.
     """
     B, K, T, _ = children_xy.shape
-    flat = children_xy.reshape(B * K, T, 2)
-    allx = torch.cat([flat, parents_xy], dim=0)  # (B*K + B, T, 2)
+    ts = torch.arange(T - 1, -1, -stride, device=children_xy.device).flip(0)
+    flat = children_xy[:, :, ts].reshape(B * K, len(ts), 2)
+    allx = torch.cat([flat, parents_xy[:, ts]], dim=0)  # (B*K + B, T', 2)
     diff = flat[:, None] - allx[None]
-    d = torch.sqrt((diff * diff).sum(-1) + 1e-9).amax(-1)  # (B*K, B*K + B)
+    d = torch.sqrt((diff * diff).sum(-1).amax(-1) + 1e-9)  # (B*K, B*K + B)
     n = B * K
     self_mask = torch.zeros_like(d, dtype=torch.bool)
     self_mask[torch.arange(n), torch.arange(n)] = True
