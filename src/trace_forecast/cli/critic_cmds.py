@@ -28,10 +28,10 @@ def train(
         0.25, help="surrogate clearance on roads, fraction of the footprint width"
     ),
     batch_div: float = typer.Option(
-        1.0, help="weight of the across-the-batch spread in L_div (0: per-parent diversity only)"
+        0.0, help="weight of the across-the-batch spread in L_div (0: per-parent diversity only)"
     ),
     group_batches: float = typer.Option(
-        0.5, help="fraction of batches drawn from one update's parents"
+        0.0, help="fraction of batches drawn from one update's parents"
     ),
     json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
 ) -> None:
