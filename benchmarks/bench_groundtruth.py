@@ -49,7 +49,7 @@ def main() -> None:
             assert h.cached and h.trajectories.tobytes() == g.trajectories.tobytes()
             cold.append(g.seconds)
             hot.append(h.seconds)
-            (f,) = Path(cache, "groundtruth").glob(f"*{g.config_hash}.npz")
+            (f,) = Path(cache, "groundtruth").glob(f"*{g.config_hash}*.npz")
             mb = f.stat().st_size / 2**20
             disk.append(mb)
             mem = g.trajectories.nbytes / 2**20
