@@ -39,6 +39,15 @@ REASONS: dict[str, str] = {
     "sep.observer": "closer to the observer than the minimum separation",
     "obs.inconsistent": "contradicts an observation (outside its gate)",
     "parse.invalid": "the generator's output could not be used (non-finite, off-map, malformed)",
+    # Counted in Proposal.dropped, never in a Verdict: why a generator's answer yielded fewer trajectories.
+    "parse.malformed": "the answer held no usable JSON trajectory list",
+    "parse.truncated": "the answer was cut off; trajectories after the cut were lost",
+    "parse.nonfinite": "a trajectory had non-finite waypoints",
+    "parse.offmap": "a trajectory left the map's bounds",
+    "parse.extra": "more trajectories than asked; the surplus was dropped",
+    "backend.timeout": "the generator did not answer in time (after retries)",
+    "backend.connection": "the generator could not be reached (after retries)",
+    "backend.status": "the generator's server answered with an error status (after retries)",
 }
 
 
