@@ -14,6 +14,7 @@ import numpy as np
 import typer
 
 from .main import app
+from .recording import CACHE_HELP, TRANSCRIPT_HELP, record_vlm
 
 
 def build_request(
@@ -155,8 +156,11 @@ def propose(
         None, "-o", "--out", help="output JSON (default propose-TASK.json)"
     ),
     as_json: bool = typer.Option(False, "--json", help="print the result JSON instead of a table"),
+    transcript: Path | None = typer.Option(None, "--transcript", help=TRANSCRIPT_HELP),
+    vlm_cache: Path | None = typer.Option(None, "--vlm-cache", help=CACHE_HELP),
 ) -> None:
     """Ask a proposer for hypotheses at one update of a seeded episode; judge them; save and draw."""
+    record_vlm(transcript, vlm_cache)
     out = out or Path(f"propose-{Path(task).stem}.json")
     res = run_propose(
         task, vlm=vlm, base_url=base_url, k=k, seed=seed, update=update, strategy=strategy, out=out

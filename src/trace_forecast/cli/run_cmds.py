@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from .main import app
+from .recording import CACHE_HELP, TRANSCRIPT_HELP, record_vlm
 
 
 def _split(values: list[str] | None) -> tuple[str, ...] | None:
@@ -37,9 +38,13 @@ def run(
     ] = False,
     figures: Annotated[bool, typer.Option(help="write update_M*.png")] = True,
     as_json: Annotated[bool, typer.Option("--json", help="print run.json to stdout")] = False,
+    transcript: Annotated[Path | None, typer.Option(help=TRANSCRIPT_HELP)] = None,
+    vlm_cache: Annotated[Path | None, typer.Option(help=CACHE_HELP)] = None,
 ) -> None:
     """Run one episode of a method; print a summary, write DIR/run.json and DIR/update_M*.png."""
     from ..bench.single import run_episode
+
+    record_vlm(transcript, vlm_cache)
 
     if no_critic and method == "trace":
         method = "trace-nocritic"
@@ -113,9 +118,13 @@ def bench(
     workers: Annotated[int | None, typer.Option(help="worker processes (default: cores)")] = None,
     base_url: Annotated[str | None, typer.Option(help="OpenAI-compatible API root")] = None,
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
+    transcript: Annotated[Path | None, typer.Option(help=TRANSCRIPT_HELP)] = None,
+    vlm_cache: Annotated[Path | None, typer.Option(help=CACHE_HELP)] = None,
 ) -> None:
     """Tasks × methods × seeded runs; resumable (DIR/results.sqlite); writes CSV, tables, figures."""
     import os
+
+    record_vlm(transcript, vlm_cache)
 
     from ..bench.runner import DEFAULT_TASKS, BenchConfig, run_bench
     from ..reasoning.registry import METHODS
