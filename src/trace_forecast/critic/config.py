@@ -20,7 +20,9 @@ WEIGHTS_NAME = "critic.pt"
 CONFIG_NAME = "critic.json"
 FORMAT_VERSION = 1
 
-# Rule ids the constraint embedding knows (schema.RuleId), plus a per-domain token.
+# Rule ids the constraint embedding knows, plus a per-domain token. Not derived from schema.RuleId:
+# the order is frozen by the trained embedding table (append, never reorder); a test checks that
+# every schema rule id is here.
 RULE_VOCAB: tuple[str, ...] = (
     "<marine>",
     "<road>",
