@@ -1,6 +1,6 @@
 """Critic latency on one CPU thread: a batch of parents → K counterfactuals each (not a timed test).
 
-    python benchmarks/bench_critic.py [--batch 256] [--repeats 20] [--checkpoint DIR]
+    python benchmarks/bench_critic.py [--batch 256] [--repeats 20] [--checkpoint DIR] [--tasks T1,T4]
     python benchmarks/bench_critic.py --figures docs/img   # also draw parents and counterfactuals
 
 Target (issue 4): 256 parents in < 50 ms on one core. Reports the median over repeats after a
@@ -11,13 +11,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
 
-def bench(batch: int, repeats: int, checkpoint: str | None, task: str) -> dict:
+def bench(
+    batch: int, repeats: int, checkpoint: str | None, tasks: list[str], backtrack: int = 2
+) -> list[dict]:
+    """Median and p90 latency per task; the tasks' calls are interleaved, so a burst of load on
+    the shared machine hits every task alike."""
     import torch
 
     torch.set_num_threads(1)
@@ -25,31 +30,42 @@ def bench(batch: int, repeats: int, checkpoint: str | None, task: str) -> dict:
     from trace_forecast.critic import load_critic
     from trace_forecast.critic.data import variant_data
 
-    sc = make_scenario(task)
-    critic = load_critic(checkpoint)
-    vd = variant_data(sc, task, np.random.default_rng(0), n_eps=1, per_start=8)
-    parents = vd.parents[np.arange(batch) % len(vd.parents)]
-    t0 = float(vd.t0_s[0])
-    t = time.perf_counter()
-    critic.counterfactuals(sc, parents, t0)
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(repeats):
+    critic = load_critic(checkpoint, backtrack=backtrack)
+    cases = []
+    for task in tasks:
+        sc = make_scenario(task)
+        vd = variant_data(sc, task, np.random.default_rng(0), n_eps=1, per_start=8)
+        parents = vd.parents[np.arange(batch) % len(vd.parents)]
+        t0 = float(vd.t0_s[0])
         t = time.perf_counter()
-        cf = critic.counterfactuals(sc, parents, t0)
-        times.append(time.perf_counter() - t)
-    return {
-        "task": sc.id,
-        "batch": batch,
-        "k": int(cf.shape[1]),
-        "threads": torch.get_num_threads(),
-        "first_call_ms": round(1e3 * first, 1),
-        "median_ms": round(1e3 * float(np.median(times)), 1),
-        "p90_ms": round(1e3 * float(np.percentile(times, 90)), 1),
-    }
+        critic.counterfactuals(sc, parents, t0)  # builds and caches the scene tensors
+        cases.append((sc, parents, t0, time.perf_counter() - t, []))
+    for _ in range(repeats):
+        for sc, parents, t0, _first, times in cases:
+            t = time.perf_counter()
+            cf = critic.counterfactuals(sc, parents, t0)
+            times.append(time.perf_counter() - t)
+    return [
+        {
+            "task": sc.id,
+            "backtrack": backtrack,
+            "batch": batch,
+            "k": int(cf.shape[1]),
+            "threads": torch.get_num_threads(),
+            "first_call_ms": round(1e3 * first, 1),
+            "median_ms": round(1e3 * float(np.median(times)), 1),
+            "p90_ms": round(1e3 * float(np.percentile(times, 90)), 1),
+        }
+        for sc, parents, t0, first, times in cases
+    ]
 
 
-def figures(out_dir: Path, tasks: tuple[str, ...] = ("T2", "T5"), n_parents: int = 4) -> list[str]:
+def figures(
+    out_dir: Path,
+    tasks: tuple[str, ...] = ("T2", "T5"),
+    n_parents: int = 4,
+    checkpoint: str | None = None,
+) -> list[str]:
     """Parents (green) and the critic's counterfactuals (accepted: edge cases, rejected: red)."""
     from trace_forecast import make_scenario
     from trace_forecast.critic import load_critic
@@ -59,7 +75,7 @@ def figures(out_dir: Path, tasks: tuple[str, ...] = ("T2", "T5"), n_parents: int
     from trace_forecast.viz.render import render_scene
     from trace_forecast.world.model import WorldModel
 
-    critic = load_critic()
+    critic = load_critic(checkpoint)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for task in tasks:
@@ -97,12 +113,20 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--task", default="T4")
+    ap.add_argument("--tasks", default="T1,T2,T3,T4,T5", help="comma-separated task ids")
+    ap.add_argument(
+        "--backtrack", default="2", help="comma-separated settings to compare (2: the default)"
+    )
     ap.add_argument("--figures", type=Path, default=None, help="also write critic_*.png here")
     a = ap.parse_args()
-    print(json.dumps(bench(a.batch, a.repeats, a.checkpoint, a.task)))
+    load0 = os.getloadavg()[0]
+    for r in (int(x) for x in a.backtrack.split(",")):
+        for row in bench(a.batch, a.repeats, a.checkpoint, a.tasks.split(","), r):
+            print(json.dumps(row))
+    # The machine is shared: say how busy it was, since contention doubles these numbers.
+    print(json.dumps({"load_average_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}))
     if a.figures is not None:
-        print(json.dumps({"figures": figures(a.figures)}))
+        print(json.dumps({"figures": figures(a.figures, checkpoint=a.checkpoint)}))
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from trace_forecast.scenario.scenario import Limits
-from trace_forecast.sim.kinematics import derive_states, rollout, wrap_angle
+from trace_forecast.sim.kinematics import derive_states, rollout, rollout_compiled, wrap_angle
 
 CAR = Limits(
     max_speed_mps=30.0,
@@ -52,6 +52,23 @@ def test_controls_are_clipped_to_limits():
     assert out[0, :, 3].max() <= CAR.max_speed_mps + 1e-12
     dv = np.diff(out[0, :, 3])
     assert np.all(np.abs(dv) <= CAR.max_accel_mps2 + 1e-12)
+
+
+def test_compiled_rollout_matches_numpy_rollout():
+    # Random controls well past every limit (accel, curvature, yaw rate, speed bounds), straight
+    # steps included, so each clip and the small-angle branch are exercised.
+    rng = np.random.default_rng(3)
+    n, steps = 400, 30
+    init = np.column_stack(
+        [rng.normal(0, 50, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(0, 30, n)]
+    )
+    ctrl = np.stack([rng.normal(0, 4, (n, steps)), rng.normal(0, 0.3, (n, steps))], axis=-1)
+    ctrl[: n // 4, :, 1] = 0.0
+    want = rollout(init, ctrl, 0.25, CAR)
+    got = rollout_compiled(init, ctrl, 0.25, CAR)
+    np.testing.assert_allclose(got, want, atol=1e-12, rtol=0)
+    with pytest.raises(ValueError, match="controls must be"):
+        rollout_compiled(init, ctrl[:-1], 0.25, CAR)
 
 
 def test_derive_states_recovers_circle_heading_and_speed():

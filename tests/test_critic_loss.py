@@ -159,3 +159,41 @@ def test_surrogate_mostly_agrees_with_checker_on_builtin_parents(task):
     assert feas.any() and (~feas).any()
     # Measured 0.92-0.99 agreement on the built-in tasks; fail clearly below 0.85.
     assert np.mean(zero == feas) >= 0.85
+
+
+def test_linear_hinge_gives_small_violations_a_gradient_and_keeps_zero_where_feasible():
+    sc = toy_scenario("marine")
+    st = scene_tensors(sc)
+    clear = torch.tensor(_straight(sc, 20.0, 25.0, 0.0, 0.9))
+    for w in (0.0, 1.0):
+        t = feasibility_terms(st, clear, margin_m=0.0, hinge_linear=w)
+        assert float(sum(v.sum() for v in t.values())) == 0.0
+    # Just past the speed limit: the squared hinge's gradient vanishes with the excess, the
+    # linear part's does not.
+    grads = {}
+    for w in (0.0, 1.0):
+        s = clear.clone()
+        s[..., 3] = sc.limits.max_speed_mps + 1e-3
+        s.requires_grad_(True)
+        feasibility_terms(st, s, margin_m=0.0, hinge_linear=w)["kin.speed"].sum().backward()
+        grads[w] = float(s.grad[..., 3].abs().sum())
+    assert grads[1.0] > 100 * max(grads[0.0], 1e-12)
+
+
+def test_fit_loss_nearest_and_one_to_one_closed_form():
+    from trace_forecast.critic.targets import fit_loss
+
+    T = 3
+    heads = torch.zeros(1, 2, T, 2)
+    heads[0, 1, :, 0] = 10.0  # head 0 at x = 0, head 1 at x = 10
+    tg = torch.zeros(1, 2, T, 2)
+    tg[0, 0, :, 0], tg[0, 1, :, 0] = 1.0, 2.0  # both targets nearest to head 0
+    mask = torch.tensor([[True, True]])
+    assert float(fit_loss(heads, tg, mask, 1.0)) == pytest.approx(1.5)  # (1 + 2) / 2
+    # One to one: {1 -> head 0, 2 -> head 1} costs 1 + 8 < 9 + 2.
+    assert float(fit_loss(heads, tg, mask, 1.0, match=True)) == pytest.approx(4.5)
+    # An invalid target is not matched; no valid target gives zero.
+    one = torch.tensor([[False, True]])
+    assert float(fit_loss(heads, tg, one, 1.0, match=True)) == pytest.approx(2.0)
+    none = torch.tensor([[False, False]])
+    assert float(fit_loss(heads, tg, none, 1.0, match=True)) == 0.0

@@ -140,11 +140,18 @@ def test_cli_train_and_eval(tmp_path):
 
     from trace_forecast.cli.main import app
 
+    from trace_forecast.critic.text import TEXT_TABLE_NAME, sentence_encoder_available
+
     out = tmp_path / "ck"
+    # The default recipe embeds the rule texts (the `text` extra); without it, rule ids only.
+    enc = "minilm" if sentence_encoder_available() else "rule_ids"
     r = CliRunner().invoke(
-        app, ["critic", "train", "--steps", "2", "--variants", "1", "--out", str(out), "--json"]
+        app,
+        ["critic", "train", "--steps", "2", "--variants", "1", "--out", str(out), "--json"]
+        + ["--constraint-encoder", enc],
     )
     assert r.exit_code == 0, r.output
+    assert (out / TEXT_TABLE_NAME).exists() == (enc == "minilm")
     assert json.loads(r.output.strip().splitlines()[-1])["steps"] == 2
     r = CliRunner().invoke(
         app,
@@ -156,3 +163,42 @@ def test_cli_train_and_eval(tmp_path):
     for key in ("accept_rate", "novel_coverage_per_sample", "baseline_novel_coverage_per_sample"):
         assert 0.0 <= res[task][key] < 1e6
     assert 0.0 <= res[task]["accept_rate"] <= 1.0
+
+
+def test_noise_only_heads_are_exchangeable_draws():
+    with pytest.raises(ValueError, match="noise_dim"):
+        CriticConfig(noise_only_heads=True)
+    torch.manual_seed(0)
+    sc = toy_scenario("marine")
+    vd = variant_data(sc, "m", np.random.default_rng(4), n_eps=1, per_start=4)
+    cfg = dataclasses.replace(TINY_Z, noise_only_heads=True)
+    c = CounterfactualCritic(cfg)
+    assert c.net.head is None
+    with torch.no_grad():
+        c.net.noise_head[-1].weight.normal_(std=0.5)
+    p = vd.parents[:2]
+    z = c.noise(p, 0.0)
+    with torch.inference_mode():
+        a = c.latent_offsets(sc, p, 0.0, z)
+        # Permuting the draws permutes the heads: no head has a meaning of its own.
+        b = c.latent_offsets(sc, p, 0.0, np.ascontiguousarray(z[:, ::-1]))
+    torch.testing.assert_close(a.flip(1), b)
+    assert a.shape == (2, cfg.k_heads, sc.n_steps, 2)
+
+
+def test_validation_split_is_variants_not_the_test_geometry():
+    from trace_forecast.critic.evaluate import EVAL_SEED_BASE, VAL_SEED, eval_scenarios
+
+    test = eval_scenarios("T2", 2, "test")
+    same_map = eval_scenarios("T2", 2, "val")
+    assert same_map[0][0].spec == test[0][0].spec  # other episodes on the test geometry
+    val = eval_scenarios("T2", 2, "val-variants")
+    assert [s for _, s in test] == [EVAL_SEED_BASE, EVAL_SEED_BASE + 1]
+    assert [s for _, s in val] == [s for _, s in same_map] == [VAL_SEED, VAL_SEED + 1]
+    again = eval_scenarios("T2", 2, "val-variants")
+    for (a, _), (b, _) in zip(val, again, strict=True):  # deterministic
+        assert a.spec.model_dump() == b.spec.model_dump()
+    ini = lambda sc: sc.spec.target.initial  # noqa: E731
+    assert all(ini(v) != ini(test[0][0]) for v, _ in val)  # not the evaluation geometry
+    with pytest.raises(ValueError, match="split"):
+        eval_scenarios("T2", 1, "train")

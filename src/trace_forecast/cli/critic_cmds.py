@@ -33,6 +33,20 @@ def train(
     group_batches: float = typer.Option(
         0.0, help="fraction of batches drawn from one update's parents"
     ),
+    hinge_linear: float = typer.Option(
+        1.0, help="linear part of L_feas's hinges (0: squared hinges only, the earlier loss)"
+    ),
+    noise_only_heads: bool = typer.Option(
+        False, help="K exchangeable draws of the noise branch instead of K fixed heads + noise"
+    ),
+    fit_match: bool = typer.Option(
+        False, help="pair verified targets and heads one to one in the fit term"
+    ),
+    fit_weight: float = typer.Option(1.0, help="weight of the fit to verified alternatives"),
+    beta: float = typer.Option(0.1, help="weight of L_div"),
+    constraint_encoder: str = typer.Option(
+        "minilm", help="minilm (rule texts through the sentence encoder, extra `text`) or rule_ids"
+    ),
     json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
 ) -> None:
     """Train the critic on randomised variants of the five tasks; writes critic.pt + critic.json."""
@@ -45,6 +59,12 @@ def train(
             road_margin_frac=road_margin,
             batch_div_weight=batch_div,
             group_batch_frac=group_batches,
+            hinge_linear=hinge_linear,
+            noise_only_heads=noise_only_heads,
+            fit_match=fit_match,
+            fit_weight=fit_weight,
+            beta=beta,
+            constraint_encoder=constraint_encoder,
         ),
         steps=steps,
         seed=seed,
@@ -73,6 +93,14 @@ def evaluate(
     tasks: str = typer.Option("T1,T2,T3,T4,T5", help="comma-separated task ids"),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="checkpoint dir (default: shipped)"),
     seed: int = typer.Option(0, help="seed of the baseline's perturbations"),
+    split: str = typer.Option(
+        "test",
+        help="test: the built-in tasks, seeds 500…; val: the same geometry, other episodes; "
+        "val-variants: randomised geometry (choices are made on the val splits)",
+    ),
+    backtrack: int = typer.Option(
+        2, help="offset scales tried per head, screened by the surrogate (1: the network alone)"
+    ),
     json_out: bool = typer.Option(False, "--json", help="print JSON per task"),
 ) -> None:
     """Accept rate and novel coverage per sample of the critic vs a random-perturbation baseline."""
@@ -80,10 +108,11 @@ def evaluate(
     from ..critic.inference import load_critic
 
     res = evaluate_critic(
-        load_critic(checkpoint),
+        load_critic(checkpoint, backtrack=backtrack),
         tasks=tuple(t.strip() for t in tasks.split(",") if t.strip()),
         episodes=episodes,
         seed=seed,
+        split=split,
     )
     if json_out:
         typer.echo(json.dumps(res, indent=2))

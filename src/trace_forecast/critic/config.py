@@ -65,6 +65,14 @@ class CriticConfig:
             parents, as the TRACE loop and the evaluation send them).
         road_margin_frac: surrogate clearance on road tasks, as a fraction of the footprint width
             (marine tasks keep 0.1).
+        noise_only_heads: the K outputs are K draws of the noise branch alone, exchangeable (no
+            fixed per-head part): a head index means nothing, so similar parents given different
+            draws do not land on the same K manoeuvres (needs ``noise_dim > 0``).
+        fit_match: pair verified targets and heads one to one in the fit term (see
+            :func:`.targets.fit_loss`) instead of pulling each target's nearest head.
+        hinge_linear: weight of a linear part added to L_feas's squared hinges. The squared hinge
+            has no gradient at the limit, so small violations (the critic's usual ones: half a
+            metre too close to the observer) cost almost nothing against L_div.
     """
 
     k_heads: int = 8
@@ -87,6 +95,9 @@ class CriticConfig:
     batch_div_weight: float = 0.0
     group_batch_frac: float = 0.0
     road_margin_frac: float = 0.1
+    hinge_linear: float = 0.0
+    noise_only_heads: bool = False
+    fit_match: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -98,6 +109,8 @@ class CriticConfig:
             raise ValueError(
                 f"d_model ({self.d_model}) must be a multiple of n_heads ({self.n_heads})"
             )
+        if self.noise_only_heads and self.noise_dim <= 0:
+            raise ValueError("noise_only_heads needs noise_dim > 0")
         if self.constraint_encoder not in ("rule_ids", "minilm"):
             raise ValueError("constraint_encoder must be 'rule_ids' or 'minilm'")
 
@@ -121,16 +134,24 @@ def sha256_file(path: Path) -> str:
 
 
 def write_checkpoint_config(
-    out_dir: Path, cfg: CriticConfig, weights: Path, training: dict[str, Any] | None = None
+    out_dir: Path,
+    cfg: CriticConfig,
+    weights: Path,
+    training: dict[str, Any] | None = None,
+    text_table: Path | None = None,
 ) -> Path:
-    """Write ``critic.json`` next to ``weights``: the config, the weights' sha256 and provenance."""
-    doc = {
+    """Write ``critic.json`` next to ``weights``: the config, the sha256 of the weights (and of the
+    rule-text table of a ``minilm`` critic) and provenance."""
+    doc: dict[str, Any] = {
         "format_version": FORMAT_VERSION,
         "config": asdict(cfg),
         "weights_file": weights.name,
         "weights_sha256": sha256_file(weights),
-        "training": training or {},
     }
+    if text_table is not None:
+        doc["text_table_file"] = text_table.name
+        doc["text_table_sha256"] = sha256_file(text_table)
+    doc["training"] = training or {}
     p = Path(out_dir) / CONFIG_NAME
     p.write_text(json.dumps(doc, indent=2))
     return p
@@ -168,4 +189,13 @@ def read_checkpoint_config(ckpt_dir: Path) -> tuple[CriticConfig, Path, dict[str
             f"{str(doc.get('weights_sha256'))[:12]}…; the file was modified or belongs to another "
             "checkpoint. Restore it or retrain with `trace-forecast critic train`."
         )
+    if "text_table_file" in doc:
+        tpath = ckpt_dir / doc["text_table_file"]
+        if not tpath.is_file():
+            raise CheckpointError(f"rule-text table {tpath} named by {cpath} is missing")
+        if sha256_file(tpath) != doc.get("text_table_sha256"):
+            raise CheckpointError(
+                f"rule-text table {tpath} does not match its config {cpath} (sha256 differs); "
+                "restore it or retrain with `trace-forecast critic train`"
+            )
     return cfg, wpath, doc

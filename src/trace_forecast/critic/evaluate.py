@@ -7,7 +7,8 @@ baseline perturbs the same parents at random with the same number of samples (la
 offsets ~ N(0, σ²) held over three random segments, at each σ in ``BASELINE_SIGMAS``, best kept, through the same kinematic rollout, so both
 are kinematically feasible and differ only in where they go). The exact world model judges both.
 
-Per task: ``accept_rate`` (accepted / generated), ``mean_distance_m`` (max-over-time distance of an
+Per task: ``accept_rate`` (accepted / generated), ``accept_rate_feasible_parents`` (the same over
+the counterfactuals of feasible parents only), ``mean_distance_m`` (max-over-time distance of an
 accepted counterfactual from its parent), ``novel_coverage_per_sample`` (Γ* members covered by
 accepted counterfactuals but by no feasible parent, / samples), the same for the baseline, and
 their ratio, and ``novel_upper_bound_per_sample`` (the Γ* members no parent covers / samples: what
@@ -25,6 +26,10 @@ from .data import FAMILIES, offline_parents
 from .torch_kin import control_bounds, from_latent, parent_controls, to_latent
 
 EVAL_SEED_BASE = 500
+# The validation split: randomised variants of each family (like the training data, but from their
+# own seeds) and episode seeds disjoint from both training ([1e6, 2e6)) and test (500…). Choices
+# about the critic (architecture, loss, inference settings) are made on it, never on the test split.
+VAL_SEED = 3_000_000
 # The baseline runs at each of these latent scales and reports the best per task (by novel coverage
 # per sample): the strongest random perturbation, not one picked to flatter the critic.
 BASELINE_SIGMAS = (0.03, 0.1, 0.3, 1.0)
@@ -64,6 +69,7 @@ def _score(gt, wm, sc, t0, obs, parents, pfeas, cand, eps) -> dict[str, float]:
     by_parent = covered_mask(gt, parents, eps, pfeas)
     by_cf = covered_mask(gt, flat, eps, acc)
     d = np.linalg.norm(cand[..., :2] - parents[:, None, :, :2], axis=-1).max(-1).reshape(-1)
+    of_feasible = np.repeat(pfeas, K)
     reasons: dict[str, int] = {}
     for r, ok in zip(v.reasons, acc, strict=True):
         if not ok:
@@ -72,12 +78,43 @@ def _score(gt, wm, sc, t0, obs, parents, pfeas, cand, eps) -> dict[str, float]:
     return {
         "samples": float(B * K),
         "accepted": float(acc.sum()),
+        "samples_of_feasible": float(of_feasible.sum()),
+        "accepted_of_feasible": float((acc & of_feasible).sum()),
         "novel": float((by_cf & ~by_parent).sum()),
         "dist_sum": float(d[acc].sum()),
         "gt_size": float(len(gt)),
+        "parents": float(B),
+        "parents_feasible": float(pfeas.sum()),
         "parent_covered": float(by_parent.sum()),
         "reasons": reasons,
     }
+
+
+def eval_scenarios(task: str, episodes: int, split: str = "test") -> list[tuple[Any, int]]:
+    """``(scenario, episode seed)`` per evaluated episode of ``task``.
+
+    ``test``: the built-in task's own geometry, seeds ``EVAL_SEED_BASE + i``. ``val``: the same
+    geometry with other episodes, seeds ``VAL_SEED + i``. ``val-variants``: one randomised variant
+    per episode (as in training, from the validation seed), seeds ``VAL_SEED + i``.
+    """
+    from ..scenario.registry import make_scenario, resolve_id
+    from .data import builtin_spec_dict, make_variant
+
+    if split == "test":
+        sc = make_scenario(task)
+        return [(sc, EVAL_SEED_BASE + e) for e in range(episodes)]
+    if split == "val":
+        sc = make_scenario(task)
+        return [(sc, VAL_SEED + e) for e in range(episodes)]
+    if split != "val-variants":
+        raise ValueError(f"split must be 'test', 'val' or 'val-variants', got {split!r}")
+    full = resolve_id(task)
+    fam = full.split("-")[0]
+    spec = builtin_spec_dict(fam)
+    rng = np.random.default_rng([VAL_SEED, FAMILIES.index(fam)])
+    return [
+        (make_variant(spec, rng, f"{full}-critic-val-{e}"), VAL_SEED + e) for e in range(episodes)
+    ]
 
 
 def evaluate_critic(
@@ -87,11 +124,12 @@ def evaluate_critic(
     updates: tuple[int, ...] = (0, 2, 4),
     parents_per_update: int = 16,
     seed: int = 0,
+    split: str = "test",
 ) -> dict[str, dict[str, Any]]:
-    """Per task the critic's and the baseline's scores (see module docstring)."""
+    """Per task the critic's and the baseline's scores (see module docstring); ``split``: see
+    :func:`eval_scenarios`."""
     from ..evaluate.groundtruth import ground_truth
     from ..propose.backends.offline import OfflineProposer
-    from ..scenario.registry import make_scenario
     from ..sim.episode import make_episode
     from ..world.model import WorldModel
     from .inference import load_critic
@@ -100,14 +138,14 @@ def evaluate_critic(
     out: dict[str, dict[str, Any]] = {}
     for task in tasks:
         t_start = time.perf_counter()
-        sc = make_scenario(task)
-        wm = WorldModel(sc)
-        eps = float(sc.spec.evaluation.epsilon_m)
         tot: dict[Any, list[dict]] = {"critic": []}
         n_updates = 0
-        for e in range(episodes):
-            ep = make_episode(sc, EVAL_SEED_BASE + e)
-            prop = OfflineProposer(seed=EVAL_SEED_BASE + e)
+        runs = eval_scenarios(task, episodes, split)
+        for e, (sc, ep_seed) in enumerate(runs):
+            wm = WorldModel(sc)
+            eps = float(sc.spec.evaluation.epsilon_m)
+            ep = make_episode(sc, ep_seed)
+            prop = OfflineProposer(seed=ep_seed)
             for i in updates:
                 if i >= len(ep.update_times_s):
                     continue
@@ -127,7 +165,8 @@ def evaluate_critic(
                         _score(gt, wm, sc, t0, obs, parents, pfeas, base, eps)
                     )
                 n_updates += 1
-        out[sc.id] = _summarise(tot, n_updates, time.perf_counter() - t_start)
+        key = runs[0][0].id if split == "test" else f"{runs[0][0].id.split('-')[0]}-{split}"
+        out[key] = _summarise(tot, n_updates, time.perf_counter() - t_start)
     return out
 
 
@@ -144,6 +183,9 @@ def _side(rows: list[dict]) -> dict[str, Any]:
             reasons[c] = reasons.get(c, 0) + v
     return {
         "accept_rate": acc / n,
+        # Counterfactuals of feasible parents only: a broken parent's are mostly broken too.
+        "accept_rate_feasible_parents": _agg(rows, "accepted_of_feasible")
+        / max(_agg(rows, "samples_of_feasible"), 1.0),
         "novel_coverage_per_sample": _agg(rows, "novel") / n,
         "mean_distance_m": _agg(rows, "dist_sum") / max(acc, 1.0),
         "samples": int(n),
@@ -164,6 +206,9 @@ def _summarise(tot: dict[Any, list[dict]], n_updates: int, seconds: float) -> di
         }
     b = res.get("baseline_novel_coverage_per_sample", 0.0)
     res["novel_ratio_vs_baseline"] = res["novel_coverage_per_sample"] / b if b > 0 else None
+    res["parent_accept_rate"] = _agg(tot["critic"], "parents_feasible") / max(
+        _agg(tot["critic"], "parents"), 1.0
+    )
     res["mean_gt_size"] = _agg(tot["critic"], "gt_size") / max(n_updates, 1)
     res["parent_coverage"] = _agg(tot["critic"], "parent_covered") / max(
         _agg(tot["critic"], "gt_size"), 1.0

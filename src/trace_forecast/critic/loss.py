@@ -110,6 +110,8 @@ def feasibility_terms(
     observer_xy: torch.Tensor | None = None,
     obs_targets: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     margin_m: float | None = None,
+    hinge_linear: float = 0.0,
+    axis_only: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Per-trajectory surrogate violations ``{name: (N,)}``, 0 where the surrogate sees none.
 
@@ -119,12 +121,26 @@ def feasibility_terms(
         obs_targets: (step index ``(M,)`` long, position ``(M, 2)`` [m], gate radius ``(M,)`` [m])
             of observations inside the time grid, shared by all N.
         margin_m: clearance demanded beyond the exact limits (default 10 % of the footprint width).
+        hinge_linear: weight of a linear part of each hinge (``r² + w·r`` near the limit): with it
+            a small violation has a gradient of its own instead of vanishing at the limit.
+        axis_only: sample the map at 3 points on the long axis (front, centre, rear) with the
+            half-width added to the margin, instead of 9 footprint points: 3x cheaper, for
+            :func:`screen_mask`.
     """
     L, W = st.footprint
     m = 0.1 * W if margin_m is None else margin_m
     lim = st.limits
-    pts = footprint_points(states, L, W)  # (N, T, 9, 2)
-    smp = sample_grid(st, pts)  # (N, T, 9, 8)
+    if axis_only:
+        # Front, rear, centre (centre last, as in footprint_points); the half-width moves into the
+        # map margin, so the lateral edges are still kept clear.
+        c, s = torch.cos(states[..., 2:3]), torch.sin(states[..., 2:3])
+        lx = torch.tensor([L / 2, -L / 2, 0.0], dtype=states.dtype, device=states.device)
+        pts = torch.stack([states[..., 0:1] + lx * c, states[..., 1:2] + lx * s], dim=-1)
+        map_m = m + W / 2
+    else:
+        pts = footprint_points(states, L, W)  # (N, T, 9, 2)
+        map_m = m
+    smp = sample_grid(st, pts)  # (N, T, P, 8)
     centre = smp[:, :, -1]
     unit = W  # normalise lengths so the terms are comparable across domains
 
@@ -132,12 +148,12 @@ def feasibility_terms(
         # Squared hinge near the limit, linear beyond one footprint width (Huber): a parent far
         # off the map must not swamp the batch.
         r = F.relu(x) / unit
-        return torch.where(r < 1, r * r, 2 * r - 1).flatten(1).sum(1)
+        return (torch.where(r < 1, r * r, 2 * r - 1) + hinge_linear * r).flatten(1).sum(1)
 
     terms = {
-        "map.offroad": hinge(m - smp[..., 0]),
-        "map.collision": hinge(m - smp[..., 1]),
-        "map.restricted": hinge(m - smp[..., 2]),
+        "map.offroad": hinge(map_m - smp[..., 0]),
+        "map.collision": hinge(map_m - smp[..., 1]),
+        "map.restricted": hinge(map_m - smp[..., 2]),
         "kin.speed": hinge((states[..., 3] - lim.max_speed_mps) * st.dt_s)
         + hinge((lim.min_speed_mps - states[..., 3]) * st.dt_s),
     }
@@ -198,6 +214,22 @@ def _port_turn_terms(states, observer_xy, P, hinge, length_m: float, margin_m: f
         inner = ((kcpa > 0) & (kcpa < T - 1)).to(states.dtype)
         out["colreg.r14.cpa"] = hinge((inner * (margin_m - left))[:, None])
     return out
+
+
+def screen_mask(
+    st: SceneTensors, states: torch.Tensor, observer_xy: torch.Tensor, stride: int = 5
+) -> torch.Tensor:
+    """``(N,)`` bool: the surrogate sees no violation on every ``stride``-th waypoint (and the
+    last), with no extra margin and the map sampled on the long axis. A cheap pre-filter for the
+    critic's own draws (:meth:`~trace_forecast.critic.inference.CounterfactualCritic.counterfactuals`);
+    the exact world model still decides."""
+    T = states.shape[1]
+    ts = torch.arange(T - 1, -1, -stride, device=states.device).flip(0)
+    terms = feasibility_terms(
+        st, states[:, ts], observer_xy=observer_xy[:, ts], margin_m=0.0, axis_only=True
+    )
+    # r14's CPA side needs every waypoint's distance; the strided copy is close enough here.
+    return torch.stack(list(terms.values())).sum(0) <= 0.0
 
 
 def feasibility_loss(st: SceneTensors, states: torch.Tensor, **kw) -> torch.Tensor:

@@ -25,12 +25,12 @@ from torch import nn
 from torch.nn import functional as F
 
 from .config import RULE_VOCAB, CriticConfig
+from .text import TEXT_DIM
 
 N_TRAJ_FEATURES = 8
 N_MAP_CHANNELS = (
     14  # 3 sdf, 2 x (lane mask, local dir), channel mask + local tangent + lateral, in-bounds
 )
-TEXT_DIM = 384  # all-MiniLM-L6-v2 sentence embedding width
 
 
 class _Block(nn.Module):
@@ -66,8 +66,12 @@ class CriticNet(nn.Module):
         self.blocks = nn.ModuleList([_Block(d, cfg.n_heads) for _ in range(cfg.n_layers)])
         self.out_norm = nn.LayerNorm(d)
         nb = cfg.n_basis
-        self.head = nn.Sequential(
-            nn.Linear(2 * d, 2 * d), nn.GELU(), nn.Linear(2 * d, cfg.k_heads * nb * 2)
+        self.head = (
+            None
+            if cfg.noise_only_heads
+            else nn.Sequential(
+                nn.Linear(2 * d, 2 * d), nn.GELU(), nn.Linear(2 * d, cfg.k_heads * nb * 2)
+            )
         )
         dz = cfg.noise_dim
         # Noise branch: per head, (pooled, z_k) → extra profile coefficients. Trained with the
@@ -80,8 +84,9 @@ class CriticNet(nn.Module):
         nn.init.normal_(self.traj_pos, std=0.02)
         nn.init.normal_(self.map_pos, std=0.02)
         # Start near "no offset" but with heads already apart, so L_div has a direction per head.
-        nn.init.normal_(self.head[-1].weight, std=0.02)
-        nn.init.normal_(self.head[-1].bias, std=0.1)
+        if self.head is not None:
+            nn.init.normal_(self.head[-1].weight, std=0.02)
+            nn.init.normal_(self.head[-1].bias, std=0.1)
 
     def forward(
         self,
@@ -113,7 +118,7 @@ class CriticNet(nn.Module):
         q = self.out_norm(q)
         pooled = torch.cat([q[:, 0], q.mean(dim=1)], dim=-1)
         K, nb = self.cfg.k_heads, self.cfg.n_basis
-        coef = self.head(pooled).view(B, K, nb, 2)
+        coef = self.head(pooled).view(B, K, nb, 2) if self.head is not None else 0.0
         if self.noise_head is not None:
             if noise is None:
                 raise ValueError("this critic has a noise input: pass noise (B, K, noise_dim)")
@@ -169,37 +174,68 @@ def local_raster(
     reach_m: float,
     cfg: CriticConfig,
 ) -> torch.Tensor:
-    """Sample the global raster ``grid (13, H, W)`` on each parent's local grid → ``(B, 14, G, G)``."""
+    """Sample the global raster ``grid (13, H, W)`` on each parent's local grid → ``(B, 14, G, G)``.
+
+    Written for speed (this is about a fifth of the critic's latency): float32 coordinates,
+    sampling from a crop of the raster (:func:`_crop`), and one preallocated output.
+    """
     B = parents.shape[0]
     G = cfg.raster_px
     side = cfg.raster_span * 2 * reach_m
     u = np.linspace(-0.2 * side, 0.8 * side, G)  # more room ahead than behind
     w = np.linspace(-0.5 * side, 0.5 * side, G)
-    U, W = np.meshgrid(u, w)  # rows: lateral, columns: ahead
+    U, W = (a.astype(np.float32) for a in np.meshgrid(u, w))  # rows: lateral, columns: ahead
     origin, h0 = local_frames(parents)
-    c, s = np.cos(h0)[:, None, None], np.sin(h0)[:, None, None]
-    X = origin[:, 0, None, None] + c * U - s * W
-    Y = origin[:, 1, None, None] + s * U + c * W
+    c = np.cos(h0).astype(np.float32)[:, None, None]
+    s = np.sin(h0).astype(np.float32)[:, None, None]
     xmin, ymin, xmax, ymax = extent
-    gx = 2 * (X - xmin) / (xmax - xmin) - 1
-    gy = 2 * (Y - ymin) / (ymax - ymin) - 1
-    inb = ((np.abs(gx) <= 1) & (np.abs(gy) <= 1)).astype(np.float32)
-    pts = torch.from_numpy(np.stack([gx, gy], -1).astype(np.float32)).view(1, B * G, G, 2)
-    smp = F.grid_sample(grid[None], pts, mode="bilinear", padding_mode="border", align_corners=True)
-    smp = smp.view(grid.shape[0], B, G, G).transpose(0, 1)
+    C, H, Wd = grid.shape
+    # Pixel coordinates (cell centres at integers, as grid_sample's align_corners=True).
+    fx, fy = np.float32((Wd - 1) / (xmax - xmin)), np.float32((H - 1) / (ymax - ymin))
+    px = (origin[:, 0, None, None] - xmin).astype(np.float32) * fx + (c * U - s * W) * fx
+    py = (origin[:, 1, None, None] - ymin).astype(np.float32) * fy + (s * U + c * W) * fy
+    inb = (px >= 0) & (px <= Wd - 1) & (py >= 0) & (py <= H - 1)
+    sub, x0, y0 = _crop(grid, px, py)
+    pts = np.empty((B * G, G, 2), dtype=np.float32)
+    pts[..., 0] = ((px - x0) * np.float32(2 / max(sub.shape[2] - 1, 1)) - 1).reshape(B * G, G)
+    pts[..., 1] = ((py - y0) * np.float32(2 / max(sub.shape[1] - 1, 1)) - 1).reshape(B * G, G)
+    smp = F.grid_sample(
+        sub[None], torch.from_numpy(pts)[None], mode="bilinear", padding_mode="border",
+        align_corners=True,
+    )  # fmt: skip
+    smp = smp.view(C, B, G, G)
     scale = 0.05 * reach_m
-    sdf = torch.tanh(smp[:, 0:3] / scale)
-    # Directions rotated into the local frame: (cos(θ − h0), sin(θ − h0)).
-    ct = torch.from_numpy(np.cos(h0).astype(np.float32)).view(B, 1, 1)
-    st = torch.from_numpy(np.sin(h0).astype(np.float32)).view(B, 1, 1)
+    out = torch.empty((B, N_MAP_CHANNELS, G, G), dtype=smp.dtype)
+    out[:, 0:3] = torch.tanh(smp[0:3] / scale).transpose(0, 1)
+    ct = torch.from_numpy(c[:, :, :])
+    st = torch.from_numpy(s[:, :, :])
+    # Masks as they are; directions rotated into the local frame: (cos(θ − h0), sin(θ − h0)).
+    for i in (3, 6, 9):
+        out[:, i] = smp[i]
+        dc, ds = smp[i + 1], smp[i + 2]
+        out[:, i + 1] = dc * ct + ds * st
+        out[:, i + 2] = ds * ct - dc * st
+    out[:, 12] = torch.tanh(smp[12] / scale)
+    out[:, 13] = torch.from_numpy(inb)
+    return out
 
-    def rot(i: int) -> torch.Tensor:
-        dc, ds = smp[:, i], smp[:, i + 1]
-        return torch.stack([dc * ct + ds * st, ds * ct - dc * st], dim=1)
 
-    parts = [sdf, smp[:, 3:4], rot(4), smp[:, 6:7], rot(7), smp[:, 9:10], rot(10)]
-    parts += [torch.tanh(smp[:, 12:13] / scale), torch.from_numpy(inb).unsqueeze(1)]
-    return torch.cat(parts, dim=1)
+def _crop(grid: torch.Tensor, px: np.ndarray, py: np.ndarray) -> tuple[torch.Tensor, int, int]:
+    """The part of ``grid (C, H, W)`` that pixel coordinates ``px, py`` touch, and its offset.
+
+    One call's parents mostly share their first state, so their windows overlap: sampling a
+    small contiguous crop stays in cache, where the whole marine raster (512² × 13 floats) missed
+    it at every point (about 5 of the critic's 50 ms). Exact: every point lies inside the crop,
+    and the crop's edges are the raster's wherever points fall outside it, so the border clamp is
+    the same."""
+    _C, H, W = grid.shape
+    x0 = int(np.clip(np.floor(px.min()) - 1, 0, W - 1))
+    x1 = int(np.clip(np.ceil(px.max()) + 1, 0, W - 1))
+    y0 = int(np.clip(np.floor(py.min()) - 1, 0, H - 1))
+    y1 = int(np.clip(np.ceil(py.max()) + 1, 0, H - 1))
+    if x1 - x0 < 1 or y1 - y0 < 1 or (x1 - x0 + 1) * (y1 - y0 + 1) > 0.5 * H * W:
+        return grid, 0, 0
+    return grid[:, y0 : y1 + 1, x0 : x1 + 1].contiguous(), x0, y0
 
 
 def rule_tokens(scenario) -> np.ndarray:
@@ -209,11 +245,12 @@ def rule_tokens(scenario) -> np.ndarray:
     return np.asarray(ids, dtype=np.int64)
 
 
-def rule_texts(scenario) -> list[str]:
-    """The text of each constraint token (the domain token gets the scenario summary)."""
-    texts = [scenario.spec.summary]
-    texts += [r.text or r.id for r in scenario.rules if r.id in RULE_VOCAB]
-    return texts
+def rule_text_pairs(scenario) -> list[tuple[str, str]]:
+    """``(rule id, text)`` of each constraint token, in :func:`rule_tokens` order. The domain
+    token has no text: a scenario's free-form summary is not a constraint."""
+    pairs = [(f"<{scenario.domain}>", "")]
+    pairs += [(r.id, r.text or r.id) for r in scenario.rules if r.id in RULE_VOCAB]
+    return pairs
 
 
 def count_parameters(net: nn.Module) -> int:

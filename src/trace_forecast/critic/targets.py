@@ -82,13 +82,34 @@ def alternative_targets(vd, k: int, rng: np.random.Generator, per_sigma: int = 1
     return targets, mask
 
 
-def fit_loss(children_xy, targets_xy, mask, scale_m: float):
-    """Mean over valid targets of the nearest head's mean distance / ``scale_m`` (torch)."""
+def fit_loss(children_xy, targets_xy, mask, scale_m: float, match: bool = False):
+    """Mean over valid targets of a head's mean distance / ``scale_m`` (torch).
+
+    ``match=False``: each target pulls its nearest head (several targets may pull the same one,
+    leaving the rest to L_div, which drives them to the cheapest distance: braking). ``match=True``:
+    targets and heads are paired one to one (a minimum-cost assignment per parent, on the detached
+    distances), so the K heads spread like the verified alternatives do.
+    """
     import torch
 
     d = torch.linalg.norm(targets_xy[:, :, None] - children_xy[:, None], dim=-1).mean(
         -1
     )  # (B, Kt, K)
-    dmin = d.amin(-1)
-    m = mask.to(dmin.dtype)
-    return (dmin / scale_m * m).sum() / torch.clamp(m.sum(), min=1.0)
+    m = mask.to(d.dtype)
+    if not match:
+        return (d.amin(-1) / scale_m * m).sum() / torch.clamp(m.sum(), min=1.0)
+    from scipy.optimize import linear_sum_assignment
+
+    cost = d.detach().cpu().numpy()
+    valid = mask.cpu().numpy()
+    bi, ti, hi = [], [], []
+    for b in range(cost.shape[0]):
+        rows = np.flatnonzero(valid[b])
+        if len(rows):
+            r, c = linear_sum_assignment(cost[b, rows])
+            bi += [b] * len(r)
+            ti += rows[r].tolist()
+            hi += c.tolist()
+    if not bi:
+        return d.sum() * 0.0
+    return d[bi, ti, hi].mean() / scale_m

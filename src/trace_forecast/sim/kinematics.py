@@ -77,6 +77,34 @@ def rollout(initial: np.ndarray, controls: np.ndarray, dt_s: float, limits: Limi
     return out
 
 
+def rollout_compiled(
+    initial: np.ndarray, controls: np.ndarray, dt_s: float, limits: Limits
+) -> np.ndarray:
+    """:func:`rollout` compiled with numba (same model, same results to 1e-12): for large batches
+    on hot paths. The first call in a fresh environment compiles (cached on disk after)."""
+    from ._kernels import roll_controls
+
+    initial = np.ascontiguousarray(initial, dtype=float)
+    controls = np.ascontiguousarray(controls, dtype=float)
+    if initial.ndim != 2 or initial.shape[1] != 4:
+        raise ValueError(f"initial must be (B, 4), got {initial.shape}")
+    if controls.ndim != 3 or controls.shape[2] != 2 or controls.shape[0] != initial.shape[0]:
+        raise ValueError(
+            f"controls must be (B, T, 2) with B={initial.shape[0]}, got {controls.shape}"
+        )
+    return roll_controls(
+        initial,
+        controls,
+        float(dt_s),
+        limits.min_speed_mps,
+        limits.max_speed_mps,
+        limits.max_accel_mps2,
+        limits.max_decel_mps2,
+        limits.max_curvature_1pm,
+        limits.max_yaw_rate_radps,
+    )
+
+
 def derive_states(xy: np.ndarray, dt_s: float) -> np.ndarray:
     """Heading and speed from positions alone: ``(B, T, 2)`` → ``(B, T, 4)``.
 

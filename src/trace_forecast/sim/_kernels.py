@@ -1,0 +1,67 @@
+"""Numba twin of :func:`trace_forecast.sim.kinematics.rollout` (hot paths: the critic's output).
+
+numpy's ``rollout`` loops over time with a dozen batch temporaries per step: about 8 ms for the
+critic's 2,048 trajectories of 30 steps, a fifth of its latency budget. This fused loop is the same
+model, line by line (same clipping order, same small-angle branch, same angle wrap);
+``tests/test_core_kinematics.py`` checks it against ``rollout`` to 1e-12. Imported lazily: the core
+import path does not load numba.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def roll_controls(
+    initial: np.ndarray,
+    controls: np.ndarray,
+    dt: float,
+    vmin: float,
+    vmax: float,
+    amax: float,
+    dmax: float,
+    kmax: float,
+    wmax: float,
+) -> np.ndarray:
+    """``initial (B, 4)``, ``controls (B, T, 2)`` [m/s², 1/m] → states ``(B, T + 1, 4)``."""
+    B, T = controls.shape[0], controls.shape[1]
+    out = np.empty((B, T + 1, 4))
+    two_pi = 2.0 * math.pi
+    for b in range(B):
+        x = initial[b, 0]
+        y = initial[b, 1]
+        h = initial[b, 2]
+        v0 = initial[b, 3]
+        out[b, 0, 0] = x
+        out[b, 0, 1] = y
+        out[b, 0, 2] = h
+        out[b, 0, 3] = v0
+        for k in range(T):
+            lo = max(-dmax, (vmin - v0) / dt)
+            hi = min(amax, (vmax - v0) / dt)
+            a = min(max(controls[b, k, 0], lo), hi)
+            v1 = v0 + a * dt
+            s = 0.5 * (v0 + v1) * dt
+            kap = min(max(controls[b, k, 1], -kmax), kmax)
+            vmean = max(0.5 * (v0 + v1), 1e-9)
+            kap = min(max(kap, -wmax / vmean), wmax / vmean)
+            dh = kap * s
+            if abs(dh) < 1e-9:
+                dx = s * math.cos(h + 0.5 * dh)
+                dy = s * math.sin(h + 0.5 * dh)
+            else:
+                dx = (math.sin(h + dh) - math.sin(h)) / kap
+                dy = (math.cos(h) - math.cos(h + dh)) / kap
+            x = x + dx
+            y = y + dy
+            h = (h + dh + math.pi) % two_pi - math.pi
+            v0 = v1
+            out[b, k + 1, 0] = x
+            out[b, k + 1, 1] = y
+            out[b, k + 1, 2] = h
+            out[b, k + 1, 3] = v1
+    return out
