@@ -139,7 +139,6 @@ def test_cli_train_and_eval(tmp_path):
     from typer.testing import CliRunner
 
     from trace_forecast.cli.main import app
-
     from trace_forecast.critic.text import TEXT_TABLE_NAME, sentence_encoder_available
 
     out = tmp_path / "ck"
@@ -147,8 +146,8 @@ def test_cli_train_and_eval(tmp_path):
     enc = "minilm" if sentence_encoder_available() else "rule_ids"
     r = CliRunner().invoke(
         app,
-        ["critic", "train", "--steps", "2", "--variants", "1", "--out", str(out), "--json"]
-        + ["--constraint-encoder", enc],
+        ["critic", "train", "--steps", "2", "--variants", "1", "--out", str(out), "--json",
+         "--constraint-encoder", enc],  # fmt: skip
     )
     assert r.exit_code == 0, r.output
     assert (out / TEXT_TABLE_NAME).exists() == (enc == "minilm")
