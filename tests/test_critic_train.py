@@ -146,8 +146,11 @@ def test_cli_train_and_eval(tmp_path):
     enc = "minilm" if sentence_encoder_available() else "rule_ids"
     r = CliRunner().invoke(
         app,
-        f"critic train --steps 2 --variants 1 --json --constraint-encoder {enc}".split()
-        + ["--out", str(out)],
+        [
+            *f"critic train --steps 2 --variants 1 --json --constraint-encoder {enc}".split(),
+            "--out",
+            str(out),
+        ],
     )
     assert r.exit_code == 0, r.output
     assert (out / TEXT_TABLE_NAME).exists() == (enc == "minilm")

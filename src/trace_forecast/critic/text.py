@@ -43,6 +43,12 @@ def _encoder():
     # The weights are bundled in the package: nothing to fetch, so never let the hub try.
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     mod = importlib.import_module(SENTENCE_ENCODER_MODULE)
+    try:  # its weight-loading progress bar would land in the middle of our own output
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()
+    except ImportError:
+        pass
     return mod.load_model(device="cpu")
 
 
