@@ -210,3 +210,19 @@ def test_table2_lists_every_generator_method_trace_first(tmp_path):
     text = (tmp_path / "table2_invalid.md").read_text()
     assert text.index("**trace**") < text.index("**cot**") and "**cv**" not in text
     assert "| M1 |" in text and "| M5 |" in text
+
+
+def test_resuming_with_another_critic_checkpoint_is_refused(tmp_path):
+    from trace_forecast.bench import runner
+
+    cfg = BenchConfig(tasks=("T1",), methods=("trace",), runs=1, out=str(tmp_path))
+    store = ResultStore(tmp_path / "results.sqlite")
+    sha = runner._shipped_critic_sha()
+    assert sha is not None and len(sha) == 64
+    runner._check_critic(cfg, store)  # a fresh store: records the checkpoint
+    assert store.meta()["critic_weights_sha256"] == sha
+    store.add("T1", "trace", "offline", 0, [{"update": 0, "coverage": 0.5}])
+    runner._check_critic(cfg, store)  # same checkpoint: fine
+    store.set_meta("critic_weights_sha256", "0" * 64)
+    with pytest.raises(ValueError, match="another critic checkpoint"):
+        runner._check_critic(cfg, store)

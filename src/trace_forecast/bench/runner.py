@@ -201,6 +201,35 @@ def pending(cfg: BenchConfig, store: ResultStore) -> list[tuple[str, str, int]]:
     ]
 
 
+def _shipped_critic_sha() -> str | None:
+    """The recorded sha256 of the shipped critic weights (read from critic.json; no torch)."""
+    import json
+
+    from ..critic.inference import default_checkpoint_dir
+
+    try:
+        return json.loads((default_checkpoint_dir() / "critic.json").read_text())["weights_sha256"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _check_critic(cfg: BenchConfig, store: ResultStore) -> None:
+    """A resumed bench must not mix TRACE rows of two critics: the store records the shipped
+    checkpoint's sha256 and a different one refuses to continue."""
+    if cfg.toolkit != DEFAULT_TOOLKIT or "trace" not in cfg.methods:
+        return
+    sha = _shipped_critic_sha()
+    old = store.meta().get("critic_weights_sha256")
+    if old is not None and sha is not None and old != sha and store.count():
+        raise ValueError(
+            f"{store.path} holds results made with another critic checkpoint (weights sha256 "
+            f"{old[:12]}…, now {sha[:12]}…); resuming would mix the two. Use a new --out "
+            "directory, or delete this one to rerun."
+        )
+    if sha is not None:
+        store.set_meta("critic_weights_sha256", sha)
+
+
 def run_bench(
     cfg: BenchConfig, *, stop_after: int | None = None, progress: bool = True, report: bool = True
 ) -> Path:
@@ -216,6 +245,7 @@ def run_bench(
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     store = ResultStore(out / "results.sqlite")
+    _check_critic(cfg, store)
     store.set_meta("config", asdict(cfg))
     todo = pending(cfg, store)
     by_group: dict[tuple[str, int], list[str]] = {}
