@@ -106,6 +106,33 @@ def figures(
     return written
 
 
+def loss_figure(out: Path, checkpoint: str | None = None) -> str:
+    """The training loss history recorded in the checkpoint's critic.json, every 10 steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from trace_forecast.critic.config import read_checkpoint_config
+    from trace_forecast.critic.inference import default_checkpoint_dir
+
+    _cfg, _w, doc = read_checkpoint_config(
+        Path(checkpoint) if checkpoint else default_checkpoint_dir()
+    )
+    h = np.array(doc["training"]["history_every_10"])
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for j, name in enumerate(("L", "L_feas", "L_div", "L_fit"), start=1):
+        ax.plot(h[:, 0], h[:, j], label=name, lw=1)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss (batch mean)")
+    ax.legend(ncol=4, fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return str(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -126,7 +153,9 @@ def main() -> None:
     # The machine is shared: say how busy it was, since contention doubles these numbers.
     print(json.dumps({"load_average_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}))
     if a.figures is not None:
-        print(json.dumps({"figures": figures(a.figures, checkpoint=a.checkpoint)}))
+        paths = figures(a.figures, checkpoint=a.checkpoint)
+        paths.append(loss_figure(a.figures / "critic_loss.png", a.checkpoint))
+        print(json.dumps({"figures": paths}))
 
 
 if __name__ == "__main__":
