@@ -204,3 +204,58 @@ def test_validation_split_is_variants_not_the_test_geometry():
     assert all(ini(v) != ini(test[0][0]) for v, _ in val)  # not the evaluation geometry
     with pytest.raises(ValueError, match="split"):
         eval_scenarios("T2", 1, "train")
+
+
+def test_screened_backtracking_halves_only_the_offsets_the_screen_rejects():
+    torch.manual_seed(1)
+    sc = toy_scenario("road")
+    vd = variant_data(sc, "r", np.random.default_rng(5), n_eps=1, per_start=4)
+    plain = CounterfactualCritic(TINY, backtrack=1)
+    # Parents the screen passes: shrinking a head's offset moves it towards a clean trajectory.
+    idx = np.flatnonzero(plain.screen(sc, vd.parents, vd.t0_s))[:12]
+    assert len(idx) >= 4
+    p, t0 = vd.parents[idx], vd.t0_s[idx]
+    with torch.no_grad():  # large offsets, so that some counterfactuals leave the road
+        plain.net.head[-1].bias.normal_(std=1.0)
+    screened = CounterfactualCritic(TINY, net=plain.net, backtrack=2)
+    a = plain.counterfactuals(sc, p, t0)
+    b = screened.counterfactuals(sc, p, t0)
+    B, K, T, _ = a.shape
+    ok = plain.screen(sc, a.reshape(B * K, T, 4), np.repeat(t0, K)).reshape(B, K)
+    assert ok.any() and not ok.all(), ok.mean()
+    np.testing.assert_array_equal(b[ok], a[ok])  # passing heads are untouched
+    assert not np.allclose(b[~ok], a[~ok])
+    # The retried heads are the network's offsets at half size, rolled out the same way.
+    with torch.inference_mode():
+        half = plain.controls(sc, p, 0.5 * plain.latent_offsets(sc, p, t0)).double().numpy()
+    from trace_forecast.sim.kinematics import rollout
+
+    want = rollout(np.repeat(p[:, 0], K, 0), half.reshape(B * K, T - 1, 2), sc.dt_s, sc.limits)
+    np.testing.assert_allclose(b[~ok], want.reshape(B, K, T, 4)[~ok], atol=1e-6)
+    with pytest.raises(ValueError, match="backtrack"):
+        CounterfactualCritic(TINY, backtrack=0)
+
+
+def test_backtracking_raises_the_shipped_critics_acceptance_on_t5():
+    wm_mod = pytest.importorskip("trace_forecast.world.model")
+    from trace_forecast import make_scenario
+    from trace_forecast.critic.data import offline_parents
+    from trace_forecast.propose.backends.offline import OfflineProposer
+    from trace_forecast.sim.episode import make_episode
+
+    sc = make_scenario("T5")
+    wm = wm_mod.WorldModel(sc)
+    acc = {}
+    for r in (1, 2):
+        critic = load_critic(backtrack=r)
+        n_ok = n = 0
+        for seed in (500, 501, 502):  # the test split's episodes (`critic eval`)
+            ep = make_episode(sc, seed)
+            for i in (0, 4):
+                t0, obs = float(ep.update_times_s[i]), tuple(ep.observations_until(i))
+                par = offline_parents(OfflineProposer(seed=seed), sc, ep, i, 16, i)
+                cf = critic.counterfactuals(sc, par, t0, obs).reshape(-1, par.shape[1], 4)
+                n_ok += int(np.sum(wm.check(cf, t0_s=t0, observations=obs).feasible))
+                n += len(cf)
+        acc[r] = n_ok / n
+    assert acc[2] > acc[1], acc
