@@ -8,10 +8,10 @@ checks it against :func:`~trace_forecast.sim.kinematics.rollout` to 1e-12.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
+
+from ..sim._kernels import advance, clip_accel
 
 
 @njit(cache=True, nogil=True)
@@ -35,37 +35,18 @@ def roll_segments(
     """
     B = start.shape[0]
     out = np.empty((B, steps, 4))
-    two_pi = 2.0 * math.pi
     for b in range(B):
-        x = start[b, 0]
-        y = start[b, 1]
-        h = start[b, 2]
-        v0 = start[b, 3]
+        x, y, h, v0 = start[b, 0], start[b, 1], start[b, 2], start[b, 3]
         for k in range(steps):
-            lo = max(-dmax, (vmin - v0) / dt)
-            hi = min(amax, (vmax - v0) / dt)
-            a = min(max(accel[b], lo), hi)
+            a = clip_accel(v0, accel[b], dt, vmin, vmax, amax, dmax)
             v1 = v0 + a * dt
-            s = 0.5 * (v0 + v1) * dt
             vmean = max(0.5 * (v0 + v1), 1e-9)
             kap = klevel[b] * min(kmax, wmax / vmean)
             kap = min(max(kap, -kmax), kmax)
             kap = min(max(kap, -wmax / vmean), wmax / vmean)
-            dh = kap * s
-            if abs(dh) < 1e-9:
-                dx = s * math.cos(h + 0.5 * dh)
-                dy = s * math.sin(h + 0.5 * dh)
-            else:
-                dx = (math.sin(h + dh) - math.sin(h)) / kap
-                dy = (math.cos(h) - math.cos(h + dh)) / kap
-            x = x + dx
-            y = y + dy
-            h = (h + dh + math.pi) % two_pi - math.pi
+            x, y, h = advance(x, y, h, 0.5 * (v0 + v1) * dt, kap)
             v0 = v1
-            out[b, k, 0] = x
-            out[b, k, 1] = y
-            out[b, k, 2] = h
-            out[b, k, 3] = v1
+            out[b, k, 0], out[b, k, 1], out[b, k, 2], out[b, k, 3] = x, y, h, v1
     return out
 
 

@@ -15,6 +15,28 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, nogil=True, inline="always")
+def clip_accel(v0: float, a: float, dt: float, vmin: float, vmax: float, amax: float, dmax: float):
+    """The acceleration actually applied: within its limits and keeping the speed in bounds."""
+    lo = max(-dmax, (vmin - v0) / dt)
+    hi = min(amax, (vmax - v0) / dt)
+    return min(max(a, lo), hi)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def advance(x: float, y: float, h: float, s: float, kap: float):
+    """Move ``s`` [m] along an arc of curvature ``kap`` [1/m] (straight when the turn is tiny)
+    → ``(x, y, heading wrapped to [-pi, pi))``."""
+    dh = kap * s
+    if abs(dh) < 1e-9:
+        dx = s * math.cos(h + 0.5 * dh)
+        dy = s * math.sin(h + 0.5 * dh)
+    else:
+        dx = (math.sin(h + dh) - math.sin(h)) / kap
+        dy = (math.cos(h) - math.cos(h + dh)) / kap
+    return x + dx, y + dy, (h + dh + math.pi) % (2.0 * math.pi) - math.pi
+
+
 @njit(cache=True, nogil=True)
 def roll_controls(
     initial: np.ndarray,
@@ -30,38 +52,16 @@ def roll_controls(
     """``initial (B, 4)``, ``controls (B, T, 2)`` [m/s², 1/m] → states ``(B, T + 1, 4)``."""
     B, T = controls.shape[0], controls.shape[1]
     out = np.empty((B, T + 1, 4))
-    two_pi = 2.0 * math.pi
     for b in range(B):
-        x = initial[b, 0]
-        y = initial[b, 1]
-        h = initial[b, 2]
-        v0 = initial[b, 3]
-        out[b, 0, 0] = x
-        out[b, 0, 1] = y
-        out[b, 0, 2] = h
-        out[b, 0, 3] = v0
+        x, y, h, v0 = initial[b, 0], initial[b, 1], initial[b, 2], initial[b, 3]
+        out[b, 0, 0], out[b, 0, 1], out[b, 0, 2], out[b, 0, 3] = x, y, h, v0
         for k in range(T):
-            lo = max(-dmax, (vmin - v0) / dt)
-            hi = min(amax, (vmax - v0) / dt)
-            a = min(max(controls[b, k, 0], lo), hi)
+            a = clip_accel(v0, controls[b, k, 0], dt, vmin, vmax, amax, dmax)
             v1 = v0 + a * dt
-            s = 0.5 * (v0 + v1) * dt
             kap = min(max(controls[b, k, 1], -kmax), kmax)
             vmean = max(0.5 * (v0 + v1), 1e-9)
             kap = min(max(kap, -wmax / vmean), wmax / vmean)
-            dh = kap * s
-            if abs(dh) < 1e-9:
-                dx = s * math.cos(h + 0.5 * dh)
-                dy = s * math.sin(h + 0.5 * dh)
-            else:
-                dx = (math.sin(h + dh) - math.sin(h)) / kap
-                dy = (math.cos(h) - math.cos(h + dh)) / kap
-            x = x + dx
-            y = y + dy
-            h = (h + dh + math.pi) % two_pi - math.pi
+            x, y, h = advance(x, y, h, 0.5 * (v0 + v1) * dt, kap)
             v0 = v1
-            out[b, k + 1, 0] = x
-            out[b, k + 1, 1] = y
-            out[b, k + 1, 2] = h
-            out[b, k + 1, 3] = v1
+            out[b, k + 1, 0], out[b, k + 1, 1], out[b, k + 1, 2], out[b, k + 1, 3] = x, y, h, v1
     return out

@@ -50,6 +50,15 @@ def arc_step(
     return np.stack([x + dx, y + dy, wrap_angle(h + dh), v1], axis=1)
 
 
+def _check_rollout_args(initial: np.ndarray, controls: np.ndarray) -> None:
+    if initial.ndim != 2 or initial.shape[1] != 4:
+        raise ValueError(f"initial must be (B, 4), got {initial.shape}")
+    if controls.ndim != 3 or controls.shape[2] != 2 or controls.shape[0] != initial.shape[0]:
+        raise ValueError(
+            f"controls must be (B, T, 2) with B={initial.shape[0]}, got {controls.shape}"
+        )
+
+
 def rollout(initial: np.ndarray, controls: np.ndarray, dt_s: float, limits: Limits) -> np.ndarray:
     """Integrate controls from initial states.
 
@@ -64,12 +73,7 @@ def rollout(initial: np.ndarray, controls: np.ndarray, dt_s: float, limits: Limi
     """
     initial = np.asarray(initial, dtype=float)
     controls = np.asarray(controls, dtype=float)
-    if initial.ndim != 2 or initial.shape[1] != 4:
-        raise ValueError(f"initial must be (B, 4), got {initial.shape}")
-    if controls.ndim != 3 or controls.shape[2] != 2 or controls.shape[0] != initial.shape[0]:
-        raise ValueError(
-            f"controls must be (B, T, 2) with B={initial.shape[0]}, got {controls.shape}"
-        )
+    _check_rollout_args(initial, controls)
     out = np.empty((initial.shape[0], controls.shape[1] + 1, 4))
     out[:, 0] = initial
     for k in range(controls.shape[1]):  # loop over time only; vectorised over the batch
@@ -86,12 +90,7 @@ def rollout_compiled(
 
     initial = np.ascontiguousarray(initial, dtype=float)
     controls = np.ascontiguousarray(controls, dtype=float)
-    if initial.ndim != 2 or initial.shape[1] != 4:
-        raise ValueError(f"initial must be (B, 4), got {initial.shape}")
-    if controls.ndim != 3 or controls.shape[2] != 2 or controls.shape[0] != initial.shape[0]:
-        raise ValueError(
-            f"controls must be (B, T, 2) with B={initial.shape[0]}, got {controls.shape}"
-        )
+    _check_rollout_args(initial, controls)
     return roll_controls(
         initial,
         controls,
