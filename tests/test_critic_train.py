@@ -259,3 +259,15 @@ def test_backtracking_raises_the_shipped_critics_acceptance_on_t5():
                 n += len(cf)
         acc[r] = n_ok / n
     assert acc[2] > acc[1], acc
+
+
+def test_cli_defaults_and_python_default_are_the_shipped_recipe():
+    from trace_forecast.critic.config import RECIPE, read_checkpoint_config, recipe
+    from trace_forecast.critic.inference import default_checkpoint_dir
+
+    shipped, _, _ = read_checkpoint_config(default_checkpoint_dir())
+    assert recipe() == dataclasses.replace(shipped)  # the shipped checkpoint is the recipe
+    for key, value in RECIPE.items():
+        assert getattr(shipped, key) == value
+    # An old config that predates a field loads with the field's original default.
+    assert CriticConfig.from_dict({"k_heads": 8}).hinge_linear == 0.0

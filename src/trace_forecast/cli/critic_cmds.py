@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from ..critic.config import RECIPE
 from .main import app
 
 critic_app = typer.Typer(
@@ -23,9 +24,12 @@ def train(
     resume: bool = typer.Option(False, help="continue from DIR/train_state.pt"),
     threads: int = typer.Option(0, help="torch CPU threads (0: torch's default)"),
     variants: int = typer.Option(6, help="randomised variants per task family"),
-    noise_dim: int = typer.Option(8, help="per-head latent noise width (0: deterministic heads)"),
+    noise_dim: int = typer.Option(
+        RECIPE["noise_dim"], help="per-head latent noise width (0: deterministic heads)"
+    ),
     road_margin: float = typer.Option(
-        0.25, help="surrogate clearance on roads, fraction of the footprint width"
+        RECIPE["road_margin_frac"],
+        help="surrogate clearance on roads, fraction of the footprint width",
     ),
     batch_div: float = typer.Option(
         0.0, help="weight of the across-the-batch spread in L_div (0: per-parent diversity only)"
@@ -34,7 +38,8 @@ def train(
         0.0, help="fraction of batches drawn from one update's parents"
     ),
     hinge_linear: float = typer.Option(
-        1.0, help="linear part of L_feas's hinges (0: squared hinges only, the earlier loss)"
+        RECIPE["hinge_linear"],
+        help="linear part of L_feas's hinges (0: squared hinges only, the earlier loss)",
     ),
     noise_only_heads: bool = typer.Option(
         False, help="K exchangeable draws of the noise branch instead of K fixed heads + noise"
@@ -45,16 +50,17 @@ def train(
     fit_weight: float = typer.Option(1.0, help="weight of the fit to verified alternatives"),
     beta: float = typer.Option(0.1, help="weight of L_div"),
     constraint_encoder: str = typer.Option(
-        "minilm", help="minilm (rule texts through the sentence encoder, extra `text`) or rule_ids"
+        RECIPE["constraint_encoder"],
+        help="minilm (rule texts through the sentence encoder, extra `text`) or rule_ids",
     ),
     json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
 ) -> None:
     """Train the critic on randomised variants of the five tasks; writes critic.pt + critic.json."""
-    from ..critic.config import CriticConfig
+    from ..critic.config import recipe
     from ..critic.train import train_critic
 
     res = train_critic(
-        cfg=CriticConfig(
+        cfg=recipe(
             noise_dim=noise_dim,
             road_margin_frac=road_margin,
             batch_div_weight=batch_div,

@@ -125,6 +125,22 @@ class CriticConfig:
         return cls(**d)
 
 
+# The shipped critic's recipe (docs/critic.md): what `trace-forecast critic train` and
+# `train_critic()` use by default. CriticConfig's own defaults stay those of the earliest
+# checkpoints, because a config without a newer field must load as it was trained.
+RECIPE: dict[str, Any] = {
+    "noise_dim": 8,
+    "road_margin_frac": 0.25,
+    "hinge_linear": 1.0,
+    "constraint_encoder": "minilm",
+}
+
+
+def recipe(**overrides: Any) -> CriticConfig:
+    """The shipped critic's configuration, with ``overrides``."""
+    return CriticConfig(**{**RECIPE, **overrides})
+
+
 def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -49,9 +49,9 @@ class CounterfactualCritic:
         text_table: the rule-text embeddings a ``minilm`` checkpoint ships (:mod:`.text`); None:
             an empty table (texts are encoded, which needs the ``text`` extra).
         backtrack: candidate magnitudes per head (R). With R > 1 each head's offset is tried at
-            scales 1, 1 − 1/R, …, 1/R of itself, and the head returns the largest that the cheap
-            surrogate screen (:func:`.loss.screen_mask`) passes, or the full offset if none does:
-            a backtracking line search towards the parent, which keeps the head's direction.
+            scales 1, 1 − 1/R, …, 1/R of itself and the head returns the first that the cheap
+            surrogate screen (:func:`.loss.screen_mask`) passes; the last scale is kept unscreened.
+            A backtracking line search towards the parent, which keeps the head's direction.
             1: the network's offsets as they are.
 
     Raises:

@@ -207,8 +207,7 @@ def local_raster(
     scale = 0.05 * reach_m
     out = torch.empty((B, N_MAP_CHANNELS, G, G), dtype=smp.dtype)
     out[:, 0:3] = torch.tanh(smp[0:3] / scale).transpose(0, 1)
-    ct = torch.from_numpy(c[:, :, :])
-    st = torch.from_numpy(s[:, :, :])
+    ct, st = torch.from_numpy(c), torch.from_numpy(s)  # (B, 1, 1)
     # Masks as they are; directions rotated into the local frame: (cos(θ − h0), sin(θ − h0)).
     for i in (3, 6, 9):
         out[:, i] = smp[i]

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import CheckpointError
-from .config import WEIGHTS_NAME, CriticConfig, write_checkpoint_config
+from .config import WEIGHTS_NAME, CriticConfig, recipe, write_checkpoint_config
 from .data import FAMILIES, VariantData, builtin_spec_dict, make_variant, variant_data
 from .targets import alternative_targets, fit_loss
 from .text import TEXT_TABLE_NAME, sentence_encoder_available
@@ -176,7 +176,7 @@ def train_critic(
     torch.manual_seed(seed)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = cfg or CriticConfig()
+    cfg = cfg or recipe()
     if cfg.constraint_encoder == "minilm" and not sentence_encoder_available():
         from ..errors import MissingExtra
 
