@@ -34,10 +34,20 @@ def main() -> None:
     try:
         app()
     except TraceError as e:
-        from rich.console import Console
+        print_error(e)
+        raise SystemExit(e.exit_code) from None
+    except KeyboardInterrupt:
+        print_error("interrupted; partial results are kept on disk")
+        raise SystemExit(130) from None
 
-        Console(stderr=True).print(f"[bold red]error:[/] {e}")
-        raise SystemExit(2) from None
+
+def print_error(e: BaseException | str) -> None:
+    """One ``error: ...`` line on stderr. The text is escaped: ``[x, y]``, ``[s]`` or a path holding
+    ``[/]`` are printed as they are, never read as rich markup."""
+    from rich.console import Console
+    from rich.markup import escape
+
+    Console(stderr=True, soft_wrap=True).print(f"[bold red]error:[/] {escape(str(e))}")
 
 
 @app.command()
