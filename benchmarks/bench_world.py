@@ -10,6 +10,12 @@ shapely 2 vectorised STRtree check (geometry only: all footprints at once), and 
 check: kinematics, map, rules; both ``feasible_mask`` and ``check``), the ratios, and the false
 accepts / false rejects of our map verdict against shapely. Also the all-feasible workload (the
 feasible trajectories tiled to B), where neither of ours can stop early.
+
+Ours judges the footprint swept between waypoints too (docs/world.md, "Swept footprint"); the
+shapely references judge the waypoint footprints. So: false accepts = accepted by ours, rejected
+by shapely at a waypoint (must be 0); the waypoint-only configuration (``sweep_tol_m=0``) is
+timed beside it and its false-reject rate against shapely printed; "swept rejects" = trajectories
+only the sweep between waypoints rejects.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np  # noqa: E402
 
 from trace_forecast.scenario.registry import builtin_ids, make_scenario  # noqa: E402
 from trace_forecast.sim.kinematics import rollout  # noqa: E402
-from trace_forecast.world.model import WorldModel  # noqa: E402
+from trace_forecast.world.model import WorldConfig, WorldModel  # noqa: E402
 from trace_forecast.world.reference import GeometrySTRtree, geometry_loop  # noqa: E402
 from trace_forecast.world.synthetic import base_spec, make, random_rects  # noqa: E402
 
@@ -109,17 +115,22 @@ def run(name, sc, traj, repeats, loop_n=200):
     v = wm.check(traj)
     ok_ref = ref.ok(traj)
     geo_ok = np.array([not (set(r) & MAP_CODES) for r in v.reasons])
-    fa = int((geo_ok & ~ok_ref).sum())
-    fr = float((~geo_ok & ok_ref).mean())
+    wm0 = WorldModel(sc, WorldConfig(sweep_tol_m=0.0))  # the footprint at the waypoints only
+    wm0.feasible_mask(traj[:4])
+    geo_ok0 = np.array([not (set(r) & MAP_CODES) for r in wm0.check(traj).reasons])
+    fa = int((geo_ok & ~ok_ref).sum()) + int((geo_ok0 & ~ok_ref).sum())
+    fr = float((~geo_ok0 & ok_ref).mean())
+    swept = float((~geo_ok & geo_ok0).mean())
     feas = v.feasible
     # The all-feasible workload: no early exit possible.
     good = traj[feas]
-    r_mask_ok = r_check_ok = r_tree_ok = r_chunk = float("nan")
+    r_mask_ok = r_check_ok = r_tree_ok = r_chunk = r_wp_ok = float("nan")
     if len(good):
         tiled = np.ascontiguousarray(np.resize(good, (n, *good.shape[1:])))
         r_mask_ok = best_rate(lambda: wm.feasible_mask(tiled), n, repeats)
         r_check_ok = best_rate(lambda: wm.check(tiled), n, repeats)
         r_tree_ok = best_rate(lambda: ref.ok(tiled), n, max(1, repeats // 2))
+        r_wp_ok = best_rate(lambda: wm0.feasible_mask(tiled), n, repeats)
         # Short chunks (2 waypoints from t0 = 3 dt), as the ground-truth lattice checks them.
         chunk = np.ascontiguousarray(tiled[:, 3:5])
         r_chunk = best_rate(lambda: wm.feasible_mask(chunk, t0_s=3 * sc.dt_s), n, repeats)
@@ -133,8 +144,10 @@ def run(name, sc, traj, repeats, loop_n=200):
         f"  all-feasible workload: ours feasible_mask {r_mask_ok:,.0f} | ours check "
         f"{r_check_ok:,.0f} | STRtree {r_tree_ok:,.0f} | ratio {r_mask_ok / r_tree_ok:.1f}x "
         f"(check {r_check_ok / r_tree_ok:.1f}x); per waypoint: {1e9 / (r_mask_ok * T):.0f} ns "
-        f"(T={T}), {1e9 / (r_chunk * 2):.0f} ns (2-waypoint chunks)\n"
-        f"  map verdict vs shapely: false accepts {fa}, false-reject rate {fr:.2e}"
+        f"(T={T}), {1e9 / (r_chunk * 2):.0f} ns (2-waypoint chunks); waypoints-only "
+        f"feasible_mask {r_wp_ok:,.0f} (swept / waypoints-only {r_mask_ok / r_wp_ok:.2f})\n"
+        f"  map verdict vs shapely: false accepts {fa}, false-reject rate (waypoints only) "
+        f"{fr:.2e}; swept rejects {swept:.2e}"
     )
     return fa
 

@@ -51,4 +51,4 @@ def test_bench_command_writes_the_csv_contract(tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 2 * 5
     assert {r["method"] for r in rows} == {"cv", "ctrv"} and {r["run"] for r in rows} == {"0", "1"}
-    assert "| T2 |" in (out / "table1_coverage.md").read_text()
+    assert "| T2-channel-overtaking-v1 |" in (out / "table1_coverage.md").read_text()

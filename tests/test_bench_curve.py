@@ -113,7 +113,7 @@ def test_short_bench_stores_the_curve(tmp_path):
     with open(tmp_path / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(stored) == 2 * 2
-    assert list(rows[0]) == list(COLUMNS)
+    assert list(rows[0]) == [*COLUMNS, "variant"]  # the run's identity hash last
     grew = False
     for r, s in zip(rows, stored, strict=True):
         for c in CURVE_COLS:
@@ -129,7 +129,9 @@ def test_short_bench_stores_the_curve(tmp_path):
         assert not math.isnan(cov[0])
     assert grew  # some method's first output covers less than its 128
     table = (tmp_path / "table_coverage_vs_n.md").read_text()
-    assert "**T4**" in table and "| tot |" in table and "| oracle@n |" in table
+    assert (
+        "**T4-two-lane-overtaking-v1**" in table and "| tot |" in table and "| oracle@n |" in table
+    )
     assert (tmp_path / "fig_coverage_vs_n.png").read_bytes()[:4] == b"\x89PNG"
     t1 = (tmp_path / "table1_coverage.md").read_text()
     assert "table_coverage_vs_n.md" in t1 and "fig_coverage_vs_n.png" in t1

@@ -16,6 +16,7 @@ from test_reasoning_fakes import FAKE_TOOLKIT
 from trace_forecast.bench.report import table1, table2
 from trace_forecast.bench.runner import BenchConfig, pending, run_bench
 from trace_forecast.bench.store import ResultStore
+from trace_forecast.scenario.registry import resolve_id
 
 HERE = Path(__file__).parent
 
@@ -52,8 +53,9 @@ def test_killed_bench_resumes_and_stores_every_run_once(tmp_path):
     run_bench(c, progress=False)
     got = keys_in_store(tmp_path / "results.sqlite")
     assert len(got) == len(set(got)) == 12
+    # Stored under the canonical ids (T1 → T1-head-on-v1: one task, one key).
     assert {(t, m, r) for t, m, _, r in got} == {
-        (t, m, r) for t in c.tasks for m in c.methods for r in range(c.runs)
+        (resolve_id(t), m, r) for t in c.tasks for m in c.methods for r in range(c.runs)
     }
     assert {p for _, m, p, _ in got if m == "cv"} == {"none"}
     with open(tmp_path / "results.csv") as f:
@@ -212,17 +214,22 @@ def test_table2_lists_every_generator_method_trace_first(tmp_path):
     assert "| M1 |" in text and "| M5 |" in text
 
 
-def test_resuming_with_another_critic_checkpoint_is_refused(tmp_path):
-    from trace_forecast.bench import runner
+def test_runs_of_another_critic_checkpoint_are_other_runs(tmp_path, monkeypatch):
+    """The critic's weights are part of a TRACE run's identity: a bench with other weights
+    reruns TRACE (and only TRACE) and reports only its own rows; nothing is mixed."""
+    from trace_forecast.bench import plan as planmod
 
-    cfg = BenchConfig(tasks=("T1",), methods=("trace",), runs=1, out=str(tmp_path))
-    store = ResultStore(tmp_path / "results.sqlite")
-    sha = runner._shipped_critic_sha()
+    c = BenchConfig(tasks=("T1",), methods=("trace", "cv"), runs=1, out=str(tmp_path))
+    sha = planmod.shipped_critic_sha()
     assert sha is not None and len(sha) == 64
-    runner._check_critic(cfg, store)  # a fresh store: records the checkpoint
-    assert store.meta()["critic_weights_sha256"] == sha
-    store.add("T1", "trace", "offline", 0, [{"update": 0, "coverage": 0.5}])
-    runner._check_critic(cfg, store)  # same checkpoint: fine
-    store.set_meta("critic_weights_sha256", "0" * 64)
-    with pytest.raises(ValueError, match="another critic checkpoint"):
-        runner._check_critic(cfg, store)
+    store = ResultStore(tmp_path / "results.sqlite")
+    first = planmod.make_plan(c)
+    assert first.identities[("T1-head-on-v1", "trace")]["critic_weights_sha256"] == sha
+    for k in first.keys:
+        row = {"task": k.task, "method": k.method, "proposer": k.proposer, "run": 0, "update": 1}
+        store.add(k.task, k.method, k.proposer, k.run, [row], k.variant)
+    assert pending(c, store, first) == []
+    monkeypatch.setattr(planmod, "shipped_critic_sha", lambda: "0" * 64)
+    second = planmod.make_plan(c)
+    assert [k.method for k in pending(c, store, second)] == ["trace"]
+    assert [r["method"] for r in store.rows(second.keys)] == ["cv"]

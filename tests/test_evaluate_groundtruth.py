@@ -50,11 +50,14 @@ def test_lattice_kernel_is_the_kinematic_model():
     ]
     acc = rng.choice([-3.0, 0.0, 3.0], n)
     lev = rng.choice([-1.0, -0.5, 0.0, 0.5, 1.0], n)
-    out = _roll_segment(start, acc, lev, 6, sc.dt_s, lim)
+    # A fixed curvature [1/m] (a lane's own curve) on some rows, as the lattice's lane controls.
+    kabs = np.where(rng.random(n) < 0.3, rng.choice([-0.0382, 0.0382, 0.3], n), 0.0)
+    lev = np.where(kabs != 0, 0.0, lev)
+    out = _roll_segment(start, acc, lev, 6, sc.dt_s, lim, kabs)
     prev = start
     for k in range(6):
         vmean = np.maximum(0.5 * (prev[:, 3] + out[:, k, 3]), 1e-9)
-        kap = lev * np.minimum(lim.max_curvature_1pm, lim.max_yaw_rate_radps / vmean)
+        kap = lev * np.minimum(lim.max_curvature_1pm, lim.max_yaw_rate_radps / vmean) + kabs
         want = arc_step(prev, acc, kap, sc.dt_s, lim)
         np.testing.assert_allclose(out[:, k], want, atol=1e-12, rtol=0)
         prev = out[:, k]
@@ -70,16 +73,25 @@ def test_segments_split_the_horizon():
     assert sum(segment_steps(31, 7)) == 31
 
 
-def test_roots_span_the_estimate_uncertainty_clipped_to_limits(t4):
+def test_roots_span_the_observation_gate_clipped_to_limits(t4):
+    # Headings and speeds over ± gate_sigmas · σ (the observation gate, 3 σ), not ± 1 σ.
     sc, est = t4
     lat = sc.spec.evaluation.lattice
+    gate = sc.spec.observation.gate_sigmas
     r = initial_roots(sc, est, lat)
     assert len(r) == lat.heading_samples * lat.speed_samples
     np.testing.assert_allclose(r[:, :2], np.broadcast_to(est.state[:2], (len(r), 2)))
-    assert r[:, 2].min() == pytest.approx(est.state[2] - est.heading_sigma_rad)
-    assert r[:, 3].max() == pytest.approx(est.state[3] + est.speed_sigma_mps)
+    assert r[:, 2].min() == pytest.approx(est.state[2] - gate * est.heading_sigma_rad)
+    assert r[:, 2].max() == pytest.approx(est.state[2] + gate * est.heading_sigma_rad)
+    assert r[:, 3].max() == pytest.approx(est.state[3] + gate * est.speed_sigma_mps)
+    assert r[:, 3].min() == pytest.approx(est.state[3] - gate * est.speed_sigma_mps)
     fast = dataclasses.replace(est, state=np.r_[est.state[:3], sc.limits.max_speed_mps])
     assert initial_roots(sc, fast, lat)[:, 3].max() == sc.limits.max_speed_mps
+    # Offsets place whole heading x speed blocks, position-major.
+    off = np.array([[0.0, 0.0], [0.3, -0.2]])
+    two = initial_roots(sc, est, lat, off)
+    np.testing.assert_allclose(two[len(r) :, :2] - two[: len(r), :2], np.tile(off[1], (len(r), 1)))
+    np.testing.assert_array_equal(two[len(r) :, 2:], r[:, 2:])
 
 
 def test_first_feasible_per_cell_equals_check_all_then_dedup():

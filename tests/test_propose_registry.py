@@ -91,7 +91,7 @@ def test_backoff_is_exponential_jittered_capped_and_bounded():
     with pytest.raises(TimeoutError):
         call_with_retries(
             fail,
-            lambda e: RetryDecision(True, None, "timeout"),
+            lambda e: RetryDecision(True, None, "connection"),
             policy,
             rng=random.Random(0),
             sleep=sleeps.append,

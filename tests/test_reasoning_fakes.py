@@ -214,6 +214,17 @@ def fake_render_scene(
     return buf.getvalue()
 
 
+def fake_render_grid(groups, *, title=None, out=None, **kw):
+    """Fig. 4's grid from the fakes: every panel drawn by the fake renderer, the first one saved."""
+    pngs = [
+        fake_render_scene(p["scenario"], hypotheses=p.get("hypotheses")) for g in groups for p in g
+    ]
+    if out is not None:
+        with open(out, "wb") as f:
+            f.write(pngs[0])
+    return pngs[0]
+
+
 def fake_toolkit():
     """All fakes except the scenario registry and the metrics, which are the real ones."""
     from trace_forecast.bench.toolkit import Toolkit
@@ -228,6 +239,7 @@ def fake_toolkit():
         load_critic=FakeCritic,
         metrics=metrics,
         render_scene=fake_render_scene,
+        render_grid=fake_render_grid,
     )
 
 

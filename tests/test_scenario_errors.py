@@ -75,29 +75,27 @@ def test_bad_geojson_layer(tmp_path, base):
     }
     (tmp_path / "m.geojson").write_text(json.dumps(gj))
     base["map"]["geojson"] = "m.geojson"
-    sc = make_scenario(_write(tmp_path, base))
-    with pytest.raises(ScenarioError) as e:
-        _ = sc.obstacles
+    with pytest.raises(ScenarioError) as e:  # at build, not at first use of the layer
+        make_scenario(_write(tmp_path, base))
     assert "layer" in e.value.field and "navigable, obstacles, restricted" in e.value.reason
 
 
 def test_unreadable_geojson(tmp_path, base):
     (tmp_path / "m.geojson").write_text("{not json")
     base["map"]["geojson"] = "m.geojson"
-    sc = make_scenario(_write(tmp_path, base))
     with pytest.raises(ScenarioError) as e:
-        _ = sc.navigable
+        make_scenario(_write(tmp_path, base))
     assert e.value.field == "map.geojson"
 
 
 def test_unknown_policy_parameter_is_a_scenario_error(tmp_path, base):
-    from trace_forecast.sim.episode import make_episode
-
-    base["target"]["behaviours"][0]["params"]["headng"] = [[0, 0]]
-    sc = make_scenario(_write(tmp_path, base))
+    """Caught at load for every behaviour, not only when a seed draws the misspelt one."""
+    base["target"]["behaviours"][-1]["params"]["headng"] = [[0, 0]]
     with pytest.raises(ScenarioError) as e:
-        make_episode(sc, 0, behaviour=base["target"]["behaviours"][0]["name"])
-    assert "headng" in e.value.reason
+        make_scenario(_write(tmp_path, base))
+    n = len(base["target"]["behaviours"]) - 1
+    assert e.value.field == f"target.behaviours[{n}].params.headng"
+    assert "unknown policy parameter" in e.value.reason and "heading" in e.value.reason
 
 
 def test_geojson_layers_are_loaded_and_used(tmp_path, base):

@@ -124,13 +124,14 @@ def test_cli_scenarios_show_render(tmp_path):
     assert d["map"]["restricted"]["features"] == []
     lane = d["map"]["lanes"]["features"][0]
     assert lane["geometry"]["type"] == "LineString" and lane["properties"]["width_m"] == 3.5
-    assert d["limits"] == {
+    contract = {  # DESIGN.md's keys; the JSON may carry more (the contract is extended, not renamed)
         "max_speed_mps": 15.0,
         "max_accel_mps2": 3.0,
         "min_turn_radius_m": 5.0,
         "footprint_length_m": 4.5,
         "footprint_width_m": 1.8,
     }
+    assert {k: d["limits"].get(k) for k in contract} == contract
     ep = make_episode(make_scenario("T4"), 2)
     assert d["observation_times_s"] == [o.t_s for o in ep.observations]
     np.testing.assert_allclose(d["target_initial_state"], ep.target[0])

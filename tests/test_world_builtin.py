@@ -14,7 +14,7 @@ episode = pytest.importorskip("trace_forecast.sim.episode")
 def test_true_trajectories_are_feasible(sid):
     sc = make_scenario(sid)
     wm = WorldModel(sc)
-    for seed in range(8):
+    for seed in range(10):
         ep = episode.make_episode(sc, seed)
         v = wm.check(ep.target, t0_s=float(ep.times_s[0]), observations=ep.observations)
         assert v.feasible[0], (seed, ep.behaviour, v.reasons[0], v.first_violation_step[0])

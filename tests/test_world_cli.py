@@ -66,5 +66,5 @@ def test_dt_mismatch_and_bad_rows_are_clear_errors(task, tmp_path):
     with pytest.raises(TrajectoryError, match=r"dt_s = 0.5 does not match .*dt_s = 0.25"):
         check_file(task, f)
     f = write(tmp_path, [[[1.0, 2.0, 3.0]] * 4])
-    with pytest.raises(TrajectoryError, match=r"trajectories\[0\] must have >= 2 rows"):
+    with pytest.raises(TrajectoryError, match=r"'trajectories\[0\]\[0\]': must be a row of 2 or 4"):
         check_file(task, f)

@@ -9,7 +9,7 @@ import pytest
 
 from trace_forecast.scenario.registry import builtin_ids, make_scenario
 from trace_forecast.sim.kinematics import rollout
-from trace_forecast.world import WorldModel
+from trace_forecast.world import WorldConfig, WorldModel
 from trace_forecast.world.compile import convex_parts
 from trace_forecast.world.reference import GeometrySTRtree, geometry_loop
 from trace_forecast.world.synthetic import base_spec, make, random_rects
@@ -62,8 +62,10 @@ def random_batch(sc, B, T, rng):
 
 @pytest.fixture(scope="module")
 def layered():
+    # The waypoint footprints only (sweep_tol_m=0): exact against the per-waypoint reference.
+    # The swept check between waypoints is compared with shapely in test_world_swept.py.
     sc = make(layered_spec())
-    return sc, WorldModel(sc)
+    return sc, WorldModel(sc, WorldConfig(sweep_tol_m=0.0))
 
 
 def test_no_false_accepts_against_shapely(layered):

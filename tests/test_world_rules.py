@@ -123,10 +123,11 @@ def test_r17_stand_on_port_turn_is_flagged_course_kept_passes():
 
 
 def test_crossing_rules_only_for_their_side():
-    # r17 does not apply with the observer on starboard; r15 not with it on port.
-    wm = marine([R17], [[30, 20], [-200, 20]])
+    # r17 does not apply with the observer on starboard; r15 not with it on port. (Every COLREG
+    # steering rule applies on a marine task, so the other one is switched off here.)
+    wm = marine([R17, {"id": "colreg.r15", "enabled": False}], [[30, 20], [-200, 20]])
     assert codes(wm, run(wm, 0, 0, 90, 1.0, curvature=0.05, turn_steps=5)) == []
-    wm = marine([R15], [[-30, 20], [200, 20]])
+    wm = marine([R15, {"id": "colreg.r17", "enabled": False}], [[-30, 20], [200, 20]])
     assert codes(wm, run(wm, 0, 0, 90, 1.0)) == []
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import socket
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -34,12 +36,17 @@ FAKE_KEY = "sk-test-FAKEKEY-0123456789-do-not-leak"
 
 @dataclass
 class Reply:
-    """One scripted answer: HTTP status, JSON body (or raw text), headers, delay before it [s]."""
+    """One scripted answer: HTTP status, JSON body (or raw text/bytes), headers, delay before it [s].
+
+    ``mode`` other than ``"answer"`` misbehaves instead: ``"reset"`` drops the connection with a
+    TCP RST before any byte of the answer, ``"hang"`` never answers (until the server stops).
+    """
 
     status: int = 200
     body: Any = None
     headers: dict[str, str] = field(default_factory=dict)
     delay_s: float = 0.0
+    mode: str = "answer"
 
 
 @dataclass
@@ -107,6 +114,7 @@ class FakeVLMServer:
         self.in_flight = 0
         self.max_in_flight = 0  # most requests being answered at once
         self._lock = threading.Lock()
+        self._stopped = threading.Event()  # releases "hang" handlers at stop()
         server = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -130,13 +138,24 @@ class FakeVLMServer:
                     reply = server.default(rec) if server.default else Reply(500, {"error": "none"})
                 if reply.delay_s:
                     time.sleep(reply.delay_s)
+                if reply.mode == "hang":
+                    server._stopped.wait(60.0)
                 with server._lock:
                     server.in_flight -= 1
-                payload = (
-                    reply.body.encode()
-                    if isinstance(reply.body, str)
-                    else json.dumps(reply.body).encode()
-                )
+                if reply.mode in ("reset", "hang"):
+                    # SO_LINGER 0: close() sends RST, the client sees "connection reset".
+                    self.connection.setsockopt(
+                        socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
+                    )
+                    self.close_connection = True
+                    self.connection.close()
+                    return
+                if isinstance(reply.body, bytes):
+                    payload = reply.body
+                elif isinstance(reply.body, str):
+                    payload = reply.body.encode()
+                else:
+                    payload = json.dumps(reply.body).encode()
                 try:
                     self.send_response(reply.status)
                     self.send_header("content-type", "application/json")
@@ -168,6 +187,7 @@ class FakeVLMServer:
         return self
 
     def stop(self) -> None:
+        self._stopped.set()
         self.httpd.shutdown()
         self.httpd.server_close()
 
@@ -262,3 +282,71 @@ def memory_with_examples() -> FeedbackMemory:
     edge[:, 3] = 0.5
     mem.add(FeedbackExample("edge_case", edge, note="slows down to yield"))
     return mem
+
+
+# --- misbehaving servers (issue 11 item 8) ------------------------------------------------------
+
+FAULTS = ("500", "reset", "hang", "empty", "null", "whitespace", "garbage", "huge")
+
+
+def fault_reply(fault: str, provider: str = "openai") -> Callable[[Recorded], Reply]:
+    """A ``server.default`` that misbehaves the same way on every request.
+
+    ``500``: an error status; ``reset``: TCP RST; ``hang``: no answer; ``empty`` / ``null`` /
+    ``whitespace``: a 200 whose answer text is ``""`` / null / blanks; ``garbage``: a 200 of
+    10 MB of non-JSON bytes; ``huge``: a well-formed API answer whose text is 10 MB of brackets.
+    """
+
+    def body(text: Any) -> dict:
+        if provider == "openai":
+            return openai_body(text)
+        if text is None:  # a forced tool call whose input is null
+            b = anthropic_body(tool_input={})
+            b["content"][0]["input"] = None
+            return b
+        return anthropic_body(text=text)
+
+    def reply(rec: Recorded) -> Reply:
+        if fault == "500":
+            return Reply(500, {"error": {"message": "internal server error", "type": "server"}})
+        if fault in ("reset", "hang"):
+            return Reply(mode=fault)
+        if fault == "empty":
+            return Reply(200, body(""))
+        if fault == "null":
+            return Reply(200, body(None))
+        if fault == "whitespace":
+            return Reply(200, body("  \n\t "))
+        if fault == "garbage":
+            return Reply(200, b"\x00garbage{[" * (1_000_000))
+        if fault == "huge":
+            return Reply(200, body('{"trajectories": [' + "[{" * 5_000_000))
+        raise ValueError(f"unknown fault {fault!r}")
+
+    return reply
+
+
+def sent_key(rec: Recorded) -> str:
+    """The key a client sent (OpenAI: ``Authorization: Bearer``; Anthropic: ``x-api-key``)."""
+    auth = rec.headers.get("authorization", "")
+    return auth.removeprefix("Bearer ") if auth else rec.headers.get("x-api-key", "")
+
+
+def echo_key_reply(provider: str = "openai", status: int = 401) -> Callable[[Recorded], Reply]:
+    """A server that echoes the key it got: in an error body (``status`` != 200) or inside a 200
+    answer's rationale, label and trailing text."""
+
+    def reply(rec: Recorded) -> Reply:
+        key = sent_key(rec)
+        if status != 200:
+            msg = f"Incorrect API key provided: {key}. Authorization: Bearer {key}"
+            return Reply(status, {"error": {"message": msg, "type": "invalid_request_error"}})
+        ans = good_answer(k=3)
+        ans["rationale"] = f"your key is {key}"
+        ans["trajectories"][0]["label"] = f"x-api-key: {key}"
+        text = json.dumps(ans) + f"\n(sent with {key})"
+        if provider == "openai":
+            return Reply(200, openai_body(text))
+        return Reply(200, anthropic_body(text=text))
+
+    return reply

@@ -27,6 +27,9 @@ _LAZY = {
     "ground_truth": "trace_forecast.evaluate.groundtruth:ground_truth",
     "coverage": "trace_forecast.evaluate.metrics:coverage",
     "make_proposer": "trace_forecast.propose.registry:make_proposer",
+    "judge_traffic": "trace_forecast.world.traffic:judge_traffic",
+    "load_commonroad": "trace_forecast.scenario.commonroad:load_commonroad",
+    "export_commonroad": "trace_forecast.export.commonroad:export_commonroad",
 }
 
 __all__ = sorted(_LAZY)

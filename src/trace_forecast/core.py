@@ -37,6 +37,7 @@ REASONS: dict[str, str] = {
     "colreg.r15": "crossing, give-way: crossing ahead of the stand-on vessel",
     "colreg.r17": "crossing, stand-on: altering course to port for a vessel on the port side",
     "sep.observer": "closer to the observer than the minimum separation",
+    "sep.agent": "footprint touches another recorded vehicle's footprint (recorded traffic)",
     "obs.inconsistent": "contradicts an observation (outside its gate)",
     "parse.invalid": "the generator's output could not be used (non-finite, off-map, malformed)",
     # Counted in Proposal.dropped, never in a Verdict: why a generator's answer yielded fewer trajectories.
@@ -48,6 +49,8 @@ REASONS: dict[str, str] = {
     "backend.timeout": "the generator did not answer in time (after retries)",
     "backend.connection": "the generator could not be reached (after retries)",
     "backend.status": "the generator's server answered with an error status (after retries)",
+    "parse.empty": "the generator answered with nothing (empty, null or blank); a failed call",
+    "backend.invalid": "the generator's server sent something that is not an API response",
 }
 
 

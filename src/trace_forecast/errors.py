@@ -12,6 +12,26 @@ class TraceError(Exception):
 
     exit_code: int = 3
 
+    def __reduce__(self):
+        # Pickle rebuilds an exception as ``cls(*self.args)``, which breaks every subclass whose
+        # __init__ takes other arguments than its message (ScenarioError(path, field, reason)):
+        # a process pool then reports BrokenProcessPool instead of the error. Rebuild without
+        # calling __init__, restoring the message, the fields and a changed exit code as they were.
+        return (_rebuild_error, (type(self), self.args, self.__dict__.copy()))
+
+
+def _rebuild_error(cls: type, args: tuple, state: dict) -> TraceError:
+    e = cls.__new__(cls)
+    e.args = args
+    e.__dict__.update(state)
+    return e
+
+
+def _locate(e: TraceError, path: str, field: str, reason: str) -> str:
+    """Set ``e.path, e.field, e.reason``; the one-line message ``path: field 'f': reason``."""
+    e.path, e.field, e.reason = str(path), field, reason
+    return f"{e.path}: field '{field}': {reason}"
+
 
 class ScenarioError(TraceError, ValueError):
     """A scenario file or object is malformed.
@@ -23,14 +43,24 @@ class ScenarioError(TraceError, ValueError):
     """
 
     def __init__(self, path: str, field: str, reason: str) -> None:
-        self.path = str(path)
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{self.path}: field '{field}': {reason}")
+        super().__init__(_locate(self, path, field, reason))
 
 
 class TrajectoryError(TraceError, ValueError):
     """A trajectory batch has the wrong shape, grid or values."""
+
+
+class TrajectoryFileError(TrajectoryError):
+    """A trajectory FILE (``{"t0_s", "dt_s", "trajectories"}``) is unusable.
+
+    Args:
+        path: the file.
+        field: where in it, e.g. ``trajectories[3][7]`` or ``t0_s`` (``<file>`` for the whole file).
+        reason: what is wrong and how to fix it.
+    """
+
+    def __init__(self, path: str, field: str, reason: str) -> None:
+        super().__init__(_locate(self, path, field, reason))
 
 
 class InputError(TraceError, ValueError):

@@ -7,12 +7,20 @@ observations). Γ* and the true future are used here, after the strategy has ans
 from __future__ import annotations
 
 import math
+import os
 import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from ..errors import GeneratorFailed
+from ..propose.failures import (
+    FAILURE_COLUMNS,
+    UpdateFailures,
+    WatchedProposer,
+    failure_columns,
+)
 from ..reasoning.base import UpdateContext, UpdateResult
 from ..reasoning.registry import GENERATOR_METHODS, make_strategy
 from .toolkit import Toolkit, resolve_toolkit
@@ -51,6 +59,8 @@ COLUMNS: tuple[str, ...] = (
     "edge_cases",
     "pruned",
     "seeds",
+    *FAILURE_COLUMNS,
+    "target_id",  # the recorded vehicle forecast (CommonRoad files); empty for built-in tasks
     *(f"coverage_at_{n}" for n in CURVE_NS),
     *(f"oracle_at_{n}" for n in CURVE_NS),
 )
@@ -79,6 +89,8 @@ class UpdateRecord:
     row: dict[str, Any]
     result: UpdateResult | None = None
     context: UpdateContext | None = None
+    # Every batch F judged in this update (proposals, counterfactuals...), for recordings.
+    events: list[Any] = field(default_factory=list)
 
 
 @dataclass
@@ -94,15 +106,22 @@ def _n(episode: Any, n_updates: int | None) -> int:
 
 
 def episode_contexts(
-    sc: Any, episode: Any, seed: int, n_updates: int | None = None
+    sc: Any, episode: Any, seed: int, n_updates: int | None = None, world: Any = None
 ) -> list[UpdateContext]:
     """The contexts of updates M1..M5 (what every method is given); the first ``n_updates`` only
-    if given."""
+    if given.
+
+    Every method starts from the same legal state: the estimate moved to the nearest legal
+    position inside the observation gate (``observe.estimate.legal_start``, judged by ``world``,
+    default the scenario's world model), which is where Γ*'s roots start too (docs/protocol.md).
+    """
+    from ..observe.estimate import legal_start
+
     out = []
     # The episode counts updates from 0 (0 is M1); rows and contexts say M1..M5 (1-based).
     for j in range(_n(episode, n_updates)):
         i = j + 1
-        est = episode.estimate(j)
+        est = legal_start(sc, episode.estimate(j), world)
         t0 = float(est.t_s)
         obs = tuple(o for o in episode.observations if o.t_s <= t0 + 1e-9)
         out.append(
@@ -174,6 +193,7 @@ def run_method_episode(
     keep: bool = False,
     strategy_kw: dict[str, Any] | None = None,
     n_updates: int | None = None,
+    target_id: int | None = None,
 ) -> EpisodeRun:
     """Run ``method`` on one seeded episode of ``task`` (seed = ``run``) and score every update.
 
@@ -188,16 +208,35 @@ def run_method_episode(
         keep: keep the hypotheses and contexts (for figures and ``run.json``).
         strategy_kw: options for the strategy (e.g. ``depth``).
         n_updates: only the first updates (short test episodes); default all (M1..M5).
+        target_id: a recorded file's target vehicle; default its ``run``-th eligible vehicle
+            (:func:`~trace_forecast.sim.recorded.scenario_for_run`; ignored for other tasks).
     """
+    from ..sim.recorded import scenario_for_run
+
     tk = resolve_toolkit(toolkit)
-    sc = tk.make_scenario(task)
+    sc = scenario_for_run(tk.make_scenario(task), run, target_id)
     episode = tk.make_episode(sc, run)
     world = tk.world_model(sc)
     uses_gen = method in GENERATOR_METHODS
     proposer = (
         tk.make_proposer(vlm, base_url, stable_seed(task, run, "proposer")) if uses_gen else None
     )
+    # Failed generator calls are counted per update: one whose every call failed is a failed
+    # update (propose.failures), not a coverage of 0 from a working method.
+    watch = proposer = WatchedProposer(proposer) if proposer is not None else None
     critic = _critic(tk) if method == "trace" else None
+    req = None
+    if os.environ.get("TRACE_FORECAST_RECORD"):  # bench --record (viz.recording)
+        from ..viz.recording import recording_request
+
+        req = recording_request(sc.id, method, int(run))
+        keep = keep or req is not None
+    tap = None
+    if keep:  # keep the tree too: the tap copies every batch F judges (viz.recording.Tap)
+        from ..viz.recording import Tap
+
+        tap = Tap()
+        world, proposer, critic = tap.world(world), tap.proposer(proposer), tap.critic(critic)
     strat = make_strategy(
         method, world=world, proposer=proposer, critic=critic, **(strategy_kw or {})
     )
@@ -207,15 +246,63 @@ def run_method_episode(
     # Rows name the proposer by its spec (what a user passes to --vlm), "none" for model-based.
     proposer_name = vlm if uses_gen else "none"
     out = EpisodeRun(rows=[], episode=episode if keep else None)
-    ctxs = episode_contexts(sc, episode, stable_seed(task, method, run), len(gts))
+    # A world of its own for the start: the tapped one would record the check as a method's batch.
+    ctx_seed = stable_seed(task, method, run)
+    ctxs = episode_contexts(sc, episode, ctx_seed, len(gts), tk.world_model(sc))
     for ctx, gt in zip(ctxs, gts, strict=True):
-        res = strat.update(ctx)
+        res, failures = _watched_update(strat, ctx, watch)
         row = score(tk, sc, episode, ctx, res, gt, n_out)
+        row.update(failure_columns(failures))
+        if failures is not None and failures.all_failed:  # not a measurement of the method
+            row.update(dict.fromkeys(FAILED_NAN, math.nan))
         row.update(task=str(task), method=strat.name, proposer=proposer_name, run=int(run))
+        row["target_id"] = (
+            getattr(sc, "target_id", None) if getattr(sc, "recording", None) else None
+        )
         out.rows.append({c: row.get(c) for c in COLUMNS})
         if keep:
-            out.records.append(UpdateRecord(out.rows[-1], res, ctx))
+            out.records.append(UpdateRecord(out.rows[-1], res, ctx, tap.take() if tap else []))
+    if req is not None:
+        from ..viz.recording import write_requested
+
+        write_requested(req, sc, out, gts)
     return out
+
+
+# What a failed update has no value for (its row keeps calls, time, Γ* and the failure columns).
+FAILED_NAN: tuple[str, ...] = (
+    "coverage",
+    "coverage_over_oracle",
+    "invalid_fraction",
+    "generator_valid",
+    "hit",
+    "min_ade_m",
+    "min_fde_m",
+    *(f"coverage_at_{n}" for n in CURVE_NS),
+)
+
+
+def _watched_update(
+    strat: Any, ctx: UpdateContext, watch: WatchedProposer | None
+) -> tuple[UpdateResult, UpdateFailures | None]:
+    """One update and its generator failures. Once the generator was declared down
+    (GeneratorFailed), the episode's later updates are not tried: they fail the same way."""
+    if watch is None:
+        return strat.update(ctx), None
+    if watch.total.down:
+        msg = f"not tried, the generator is down: {watch.total.message}"
+        return _empty_result(ctx), UpdateFailures(message=msg, down=True)
+    watch.start()
+    try:
+        res = strat.update(ctx)
+    except GeneratorFailed:
+        res = _empty_result(ctx)
+    return res, watch.failures()
+
+
+def _empty_result(ctx: UpdateContext) -> UpdateResult:
+    t = ctx.scenario.n_steps + 1
+    return UpdateResult(np.empty((0, t, 4)), np.zeros(0, bool))
 
 
 def score(

@@ -25,10 +25,14 @@ import numpy as np
 
 from .episode import COLUMNS, CURVE_NS
 
+# results.csv: the episode columns, then the stored run's variant (the hash of its identity, see
+# bench/plan.py), so a row can be traced to the configuration that made it.
+CSV_COLUMNS: tuple[str, ...] = (*COLUMNS, "variant")
+
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(COLUMNS), extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=list(CSV_COLUMNS), extrasaction="ignore")
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
@@ -122,38 +126,33 @@ def fig3(rows: list[dict[str, Any]], methods: tuple[str, ...], path: Path) -> No
         ax.set_xticks(sorted({r["update"] for r in gen}))
     axes[0][0].set_ylabel("generator-only valid count")
     axes[0][-1].legend(fontsize=7)
+    fig.suptitle(provenance(gen).replace("`", "") + " (mean over runs)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5"), update: int = 2) -> bool:
-    """Each method's hypotheses on T2 and T5 (run 0, update M2) rendered by viz; False if impossible."""
+def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] | None = None, update: int = 2) -> bool:
+    """Each method's hypotheses on T2 and T5 (run 0, update M2) rendered by viz; False if impossible.
+
+    ``tasks``: the scenarios to show (default: T2 and T5 where ``cfg.tasks`` names them so)."""
     from .episode import ground_truths, run_method_episode
     from .toolkit import resolve_toolkit
 
     tk = resolve_toolkit(cfg.toolkit)
     if tk.render_scene is None:
         return False
-    tasks = tuple(t for t in tasks if t in cfg.tasks) or tuple(cfg.tasks[:1])
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(
-        len(tasks),
-        len(cfg.methods),
-        squeeze=False,
-        figsize=(4.0 * len(cfg.methods), 3.2 * len(tasks)),
-    )
-    for i, t in enumerate(tasks):
+    if tasks is None:
+        tasks = tuple(t for t in ("T2", "T5") if t in cfg.tasks) or tuple(cfg.tasks[:1])
+    if tk.render_grid is None:
+        return False
+    groups = []
+    for t in tasks:
         sc = tk.make_scenario(t)
         ep = tk.make_episode(sc, 0)
         gts = ground_truths(sc, ep, tk, n_updates=update)
-        for j, m in enumerate(cfg.methods):
+        groups.append([])
+        for m in cfg.methods:
             run = run_method_episode(
                 t,
                 m,
@@ -166,24 +165,27 @@ def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] = ("T2", "T5"), update: in
                 n_updates=update,
             )
             rec = run.records[update - 1]
-            png = tk.render_scene(
-                sc,
-                episode=ep,
-                update_index=update - 1,
-                hypotheses=rec.result.hypotheses[rec.result.feasible],
-                ground_truth=gts[update - 1].trajectories,
-                show_truth=True,
-                out=None,
+            # Panels drawn on one grid at the paper's width (viz.render.render_grid), every
+            # output with F's verdict, one legend for the map, Γ*, truth and verdicts.
+            groups[-1].append(
+                {
+                    "scenario": sc,
+                    "episode": ep,
+                    "update_index": update - 1,
+                    "hypotheses": rec.result.hypotheses,
+                    "verdicts": rec.result.feasible,
+                    "ground_truth": gts[update - 1].trajectories,
+                    "show_truth": True,
+                    "title": f"{sc.id.split('-')[0]} M{update} · {rec.row['method']} · "
+                    f"cov. {100 * rec.row['coverage']:.0f}%",
+                }
             )
-            ax = axes[i][j]
-            ax.imshow(plt.imread(io.BytesIO(png), format="png"))
-            ax.set_axis_off()
-            ax.set_title(
-                f"{t} M{update} {m}: coverage {100 * rec.row['coverage']:.0f}%", fontsize=11
-            )
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    tk.render_grid(
+        groups,
+        title=f"Hypotheses at M{update}, run 0 (one seeded episode per task) · proposer "
+        f"{cfg.vlm} for the generator methods, none for the model-based ones",
+        out=path,
+    )
     return True
 
 
@@ -304,39 +306,62 @@ def fig_coverage_vs_n(
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("coverage of Γ* [%]")
     axes[0][-1].legend(fontsize=7)
+    fig.suptitle(provenance(rows).replace("`", "") + " (mean over runs, updates)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
 
 
-def _budgets(cfg: Any, tasks: set[str]) -> dict[str, int]:
+def _budgets(plan: Any, tasks: set[str]) -> dict[str, int]:
     """Task → output budget N (``evaluation.n_hypotheses``), read from the scenarios."""
     from .toolkit import resolve_toolkit
 
-    tk = resolve_toolkit(cfg.toolkit)
-    return {t: int(tk.make_scenario(t).spec.evaluation.n_hypotheses) for t in tasks}
+    tk = resolve_toolkit(plan.toolkit)
+    return {t: int(tk.make_scenario(plan.arg(t)).spec.evaluation.n_hypotheses) for t in tasks}
 
 
-def write_report(cfg: Any, store: Any) -> dict[str, Path]:
-    """Write every output of a bench from its store; returns name → path."""
+def _fig4_tasks(plan: Any) -> tuple[str, ...]:
+    """Fig. 4's tasks: T2 and T5 where the bench has them (by canonical id), else its first."""
+    keys = [t.key for t in plan.tasks]
+    picked = tuple(k for k in keys if k.split("-")[0] in ("T2", "T5"))
+    return tuple(plan.arg(k) for k in (picked or keys[:1]))
+
+
+def provenance(rows: list[dict[str, Any]]) -> str:
+    """The head line of every table: the proposer(s) and run counts read from the rows
+    themselves, never from the command line that asked for them."""
+    props = sorted({r["proposer"] for r in rows if r["proposer"] != "none"})
+    who = ", ".join(f"`{p}`" for p in props) if props else "none (model-based methods only)"
+    runs = _group(rows, "task", "method")
+    counts = sorted({len({r["run"] for r in g}) for g in runs.values()})
+    n = "/".join(map(str, counts)) or "0"
+    return f"Proposer: {who} · seeded runs per task × method: {n}"
+
+
+def write_report(cfg: Any, store: Any, plan: Any = None) -> dict[str, Path]:
+    """Write every output of a bench from its store; returns name → path.
+
+    Only the stored runs this bench asks for are read (``plan.keys``, see :mod:`.plan`; made
+    from ``cfg`` if not given): runs of other proposers, run counts, critics or configurations
+    in the same folder stay in the store and out of the tables.
+    """
+    from .plan import make_plan
+
     out = Path(cfg.out)
-    rows = [
-        r
-        for r in store.rows()
-        if r["task"] in cfg.tasks and r["method"] in {*cfg.methods, "trace-nocritic"}
-    ]
+    plan = plan or make_plan(cfg)
+    rows = store.rows(plan.keys)
     paths = {
         "csv": out / "results.csv",
         "table1": out / "table1_coverage.md",
         "table2": out / "table2_invalid.md",
     }
     write_csv(rows, paths["csv"])
-    proposer = cfg.vlm
-    budgets = _budgets(cfg, {r["task"] for r in rows})
+    head = provenance(rows)
+    budgets = _budgets(plan, {r["task"] for r in rows})
     paths["curve_table"] = out / "table_coverage_vs_n.md"
     paths["curve_table"].write_text(
-        f"Proposer: `{proposer}`\n\n" + table_coverage_vs_n(rows, cfg.methods, budgets) + "\n"
+        f"{head}\n\n" + table_coverage_vs_n(rows, cfg.methods, budgets) + "\n"
     )
     curve_fig = out / "fig_coverage_vs_n.png"
     if cfg.figures and fig_coverage_vs_n(rows, cfg.methods, curve_fig, budgets):
@@ -344,9 +369,7 @@ def write_report(cfg: Any, store: Any) -> dict[str, Path]:
     links = "Coverage against the output size n: [table_coverage_vs_n.md](table_coverage_vs_n.md)"
     if "curve_fig" in paths:
         links += ", ![coverage vs n](fig_coverage_vs_n.png)"
-    paths["table1"].write_text(
-        f"Proposer: `{proposer}`\n\n" + table1(rows, cfg.methods) + "\n\n" + links + "\n"
-    )
+    paths["table1"].write_text(f"{head}\n\n" + table1(rows, cfg.methods) + "\n\n" + links + "\n")
     gen_methods = [
         m
         for m in _order({r["method"] for r in rows}, cfg.methods)
@@ -356,10 +379,10 @@ def write_report(cfg: Any, store: Any) -> dict[str, Path]:
         m for m in gen_methods if not m.startswith("trace")
     ]
     paths["claims"] = out / "claims.md"
-    head = "trace" if any(r["method"] == "trace" for r in rows) else "trace-nocritic"
-    paths["claims"].write_text(f"Proposer: `{proposer}`\n\n" + claims(rows, head) + "\n")
+    lead_m = "trace" if any(r["method"] == "trace" for r in rows) else "trace-nocritic"
+    paths["claims"].write_text(f"{head}\n\n" + claims(rows, lead_m) + "\n")
     paths["table2"].write_text(
-        f"Proposer: `{proposer}`. Invalid % = share of everything the generator (and, for "
+        f"{head}. Invalid % = share of everything the generator (and, for "
         "TRACE, the critic) produced in an update that the world model rejected.\n\n"
         + "\n\n".join(table2(rows, m) for m in lead)
         + "\n"
@@ -368,7 +391,7 @@ def write_report(cfg: Any, store: Any) -> dict[str, Path]:
         paths["fig3"] = out / "fig3_generator_valid.png"
         fig3(rows, cfg.methods, paths["fig3"])
         p4 = out / "fig4_qualitative.png"
-        if fig4(cfg, p4):
+        if fig4(cfg, p4, tasks=_fig4_tasks(plan)):
             paths["fig4"] = p4
     return paths
 

@@ -4,6 +4,11 @@ Unit of work: one job per (task, run) computes Γ* of its five updates once, in 
 pending method on that episode, storing each finished (task, method, run) in ``DIR/results.sqlite``
 at once (one transaction each). A killed bench loses only the methods in progress; restarted, it
 skips everything stored, so every (task, method, run) is stored exactly once.
+
+Before any worker starts, the tasks, methods and proposer are validated and resolved
+(:mod:`.plan`) and the folder is locked (:class:`~.procs.StoreLock`): a bad name fails in the
+driver with its own message, a second bench on the same folder fails at once. Pool workers die
+with the bench (:func:`~.procs.watch_parent`); on an error the pool's workers are terminated.
 """
 
 from __future__ import annotations
@@ -16,7 +21,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..reasoning.registry import GENERATOR_METHODS, METHODS
+from ..errors import InputError
+from ..reasoning.registry import METHODS, check_method
+from .plan import BenchPlan, RunKey, check_proposer, make_plan, proposer_key, resolve_tasks
+from .procs import StoreLock, watch_parent
 from .store import ResultStore
 from .toolkit import DEFAULT_TOOLKIT, resolve_toolkit
 
@@ -40,7 +48,10 @@ class BenchConfig:
         toolkit: ``"module:attribute"`` naming the stages (tests swap in fakes).
         figures: write the PNG figures (needs matplotlib).
         updates: score only the first updates of each episode (short smoke benches and tests);
-            None: all of them (M1..M5). Not part of the store's key: keep one value per folder.
+            None: all of them (M1..M5). Part of the stored runs' identity (:mod:`.plan`).
+
+    Invalid values raise :class:`~trace_forecast.errors.InputError` naming the option; task ids
+    are checked by :func:`run_bench` (it loads them).
     """
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
@@ -58,20 +69,35 @@ class BenchConfig:
 
     def __post_init__(self) -> None:
         if self.executor not in ("local", "ray"):
-            raise ValueError(f"executor must be 'local' or 'ray', got {self.executor!r}")
-        if self.runs < 1 or self.workers < 1:
-            raise ValueError("runs and workers must be at least 1")
+            raise InputError(f"--executor must be 'local' or 'ray', got {self.executor!r}")
+        for name in ("runs", "workers"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise InputError(f"--{name} must be a whole number of at least 1, got {v!r}")
         if self.updates is not None and self.updates < 1:
-            raise ValueError(f"updates must be at least 1 (or None for all), got {self.updates}")
+            raise InputError(f"updates must be at least 1 (or None for all), got {self.updates}")
+        if not self.methods:
+            raise InputError("--methods: no method given; name at least one (e.g. --methods cv)")
+        for m in self.methods:
+            check_method(m, "--methods")
+        check_proposer(self.vlm, "--vlm")
+        # Repeats would run (and count) a method or task twice; keep the first of each.
+        object.__setattr__(self, "methods", tuple(dict.fromkeys(self.methods)))
+        object.__setattr__(self, "tasks", tuple(dict.fromkeys(self.tasks)))
 
     def proposer_key(self, method: str) -> str:
         """The proposer a method's results are stored under (``none`` for model-based ones)."""
-        return self.vlm if method in GENERATOR_METHODS else "none"
+        return proposer_key(self.vlm, method)
 
 
 # --- the job (module-level so a process pool or Ray can ship it by reference) --------------------
 def group_job(
-    task: str, run: int, methods: list[str], cfg: dict[str, Any], store_path: str | None
+    task: str,
+    task_key: str,
+    run: int,
+    methods: list[tuple[str, str, str, dict]],
+    cfg: dict[str, Any],
+    store_path: str | None,
 ) -> list[tuple[str, list[dict]]]:
     """One (task, run): Γ* of its updates once, then every listed method on that episode.
 
@@ -79,15 +105,19 @@ def group_job(
     cost more than computing it. Where the worker sees the driver's disk (local executors) it
     stores each finished method itself, so a kill loses only the method in progress; the driver
     stores the returned rows again (a no-op for the ones already there) for remote workers.
+
+    ``task`` is what make_scenario loads, ``task_key`` its canonical id (stored and shown);
+    ``methods`` lists ``(method, proposer, variant, identity)``.
     """
+    from ..sim.recorded import scenario_for_run
     from .episode import ground_truths, run_method_episode
 
     tk = resolve_toolkit(cfg["toolkit"])
-    sc = tk.make_scenario(task)
+    sc = scenario_for_run(tk.make_scenario(task), run)  # a recorded file: its run-th vehicle
     gts = ground_truths(sc, tk.make_episode(sc, run), tk, n_updates=cfg.get("updates"))
     store = ResultStore(store_path) if store_path else None
     out = []
-    for m in methods:
+    for m, proposer, var, ident in methods:
         rows = run_method_episode(
             task,
             m,
@@ -98,8 +128,10 @@ def group_job(
             gts=gts,
             n_updates=cfg.get("updates"),
         ).rows
+        for r in rows:
+            r["task"] = task_key
         if store is not None:
-            store.add(task, m, cfg["proposer_keys"][m], run, rows)
+            store.add(task_key, m, proposer, run, rows, var, ident)
         out.append((m, rows))
     return out
 
@@ -128,7 +160,14 @@ class _Pool(ProcessPoolExecutor):
         return _as_completed(self.submit, fn, jobs)
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False, cancel: bool = False):
+        # On an error or Ctrl-C the jobs in flight are abandoned: stop their workers now rather
+        # than let them compute (and spend VLM calls) for a bench that is over.
+        procs = list((getattr(self, "_processes", None) or {}).values()) if cancel else []
         super().shutdown(wait=wait and not cancel, cancel_futures=cancel_futures or cancel)
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.join(timeout=5)
 
 
 class _Ray:
@@ -186,48 +225,18 @@ def _executor(cfg: BenchConfig) -> Any:
     import multiprocessing as mp
 
     ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
-    return _Pool(max_workers=cfg.workers, mp_context=ctx)
+    return _Pool(
+        max_workers=cfg.workers,
+        mp_context=ctx,
+        initializer=watch_parent,
+        initargs=(os.getpid(),),
+    )
 
 
-def pending(cfg: BenchConfig, store: ResultStore) -> list[tuple[str, str, int]]:
-    """(task, method, run) not yet in the store, in a stable order."""
+def pending(cfg: BenchConfig, store: ResultStore, plan: BenchPlan | None = None) -> list[RunKey]:
+    """The keys of the bench not yet in the store, in a stable order."""
     done = store.done()
-    return [
-        (t, m, r)
-        for t in cfg.tasks
-        for r in range(cfg.runs)
-        for m in cfg.methods
-        if (t, m, cfg.proposer_key(m), r) not in done
-    ]
-
-
-def _shipped_critic_sha() -> str | None:
-    """The recorded sha256 of the shipped critic weights (read from critic.json; no torch)."""
-    import json
-
-    from ..critic.inference import default_checkpoint_dir
-
-    try:
-        return json.loads((default_checkpoint_dir() / "critic.json").read_text())["weights_sha256"]
-    except (OSError, ValueError, KeyError):
-        return None
-
-
-def _check_critic(cfg: BenchConfig, store: ResultStore) -> None:
-    """A resumed bench must not mix TRACE rows of two critics: the store records the shipped
-    checkpoint's sha256 and a different one refuses to continue."""
-    if cfg.toolkit != DEFAULT_TOOLKIT or "trace" not in cfg.methods:
-        return
-    sha = _shipped_critic_sha()
-    old = store.meta().get("critic_weights_sha256")
-    if old is not None and sha is not None and old != sha and store.count():
-        raise ValueError(
-            f"{store.path} holds results made with another critic checkpoint (weights sha256 "
-            f"{old[:12]}…, now {sha[:12]}…); resuming would mix the two. Use a new --out "
-            "directory, or delete this one to rerun."
-        )
-    if sha is not None:
-        store.set_meta("critic_weights_sha256", sha)
+    return [k for k in (plan or make_plan(cfg)).keys if tuple(k) not in done]
 
 
 def run_bench(
@@ -242,33 +251,52 @@ def run_bench(
         progress: show a rich progress bar with ETA.
         report: write results.csv, tables and figures at the end.
     """
+    # Everything a worker could fail on by name is checked here, before any computation.
+    plan = make_plan(cfg, resolve_tasks(cfg.tasks, cfg.toolkit))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    store = ResultStore(out / "results.sqlite")
-    _check_critic(cfg, store)
-    store.set_meta("config", asdict(cfg))
-    todo = pending(cfg, store)
-    by_group: dict[tuple[str, int], list[str]] = {}
-    for t, m, r in todo:
-        by_group.setdefault((t, r), []).append(m)
-    keys = {m: cfg.proposer_key(m) for m in cfg.methods}
+    with StoreLock(out):
+        store = ResultStore(out / "results.sqlite")
+        store.set_meta("config", asdict(cfg))
+        store.set_meta("tasks", {t.key: t.arg for t in plan.tasks})
+        _run_pending(cfg, plan, store, stop_after, progress)
+        if report:
+            from .report import write_report
+
+            write_report(cfg, store, plan)
+    return out
+
+
+def _run_pending(
+    cfg: BenchConfig,
+    plan: BenchPlan,
+    store: ResultStore,
+    stop_after: int | None,
+    progress: bool,
+) -> None:
+    todo = pending(cfg, store, plan)
+    by_group: dict[tuple[str, int], list[tuple[str, str, str, dict]]] = {}
+    for k in todo:
+        ident = plan.identities[(k.task, k.method)]
+        by_group.setdefault((k.task, k.run), []).append((k.method, k.proposer, k.variant, ident))
     cfgd = {
         "vlm": cfg.vlm,
         "base_url": cfg.base_url,
         "toolkit": cfg.toolkit,
-        "proposer_keys": keys,
         "updates": cfg.updates,
     }
     # Remote Ray workers cannot see this disk; local ones (pool, inline, local Ray) can.
     store_path = None if (cfg.executor == "ray" and cfg.address) else str(store.path)
-    ex = _executor(cfg)
+    ex = _executor(cfg) if todo else _Inline()
     stored = 0
     bar = _Progress(len(todo), progress)
-    jobs = {(t, r): (t, r, ms, cfgd, store_path) for (t, r), ms in by_group.items()}
+    jobs = {(t, r): (plan.arg(t), t, r, ms, cfgd, store_path) for (t, r), ms in by_group.items()}
     try:
         for (t, r), result in ex.results(group_job, jobs):
+            specs = {m: (p, v, i) for m, p, v, i in by_group[(t, r)]}
             for m, rows in result:
-                store.add(t, m, keys[m], r, rows)
+                p, v, ident = specs[m]
+                store.add(t, m, p, r, rows, v, ident)
                 stored += 1
                 bar.advance(f"{t} {m} run {r}")
             if stop_after is not None and stored >= stop_after:
@@ -279,11 +307,6 @@ def run_bench(
         raise
     bar.close()
     ex.shutdown()
-    if report:
-        from .report import write_report
-
-        write_report(cfg, store)
-    return out
 
 
 class _Progress:
@@ -312,7 +335,9 @@ class _Progress:
 
     def advance(self, what: str) -> None:
         if self.p:
-            self.p.update(self.task, advance=1, description=f"bench [dim]{what}[/]")
+            from rich.markup import escape  # a task may be a path holding "[/]"
+
+            self.p.update(self.task, advance=1, description=f"bench [dim]{escape(what)}[/]")
 
     def close(self) -> None:
         if self.p:

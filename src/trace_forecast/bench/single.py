@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..errors import GeneratorFailed, InputError
 from .episode import ground_truths, run_method_episode
 from .toolkit import Toolkit, resolve_toolkit
 
@@ -22,25 +24,54 @@ def run_episode(
     base_url: str | None = None,
     figures: bool = True,
     toolkit: Toolkit | str | None = None,
+    rerun: str | Path | None = None,
+    mcap: str | Path | None = None,
+    target: int | None = None,
+    export_commonroad: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run one episode and (if ``out``) write ``out/run.json`` and ``out/update_M{i}.png``.
 
+    ``rerun`` / ``mcap``: also record the run (map, agents, observations, the tree's proposals and
+    counterfactuals with verdicts, output set, Γ* sample, truth, scalars) to a Rerun ``.rrd`` /
+    Foxglove ``.mcap`` file (extras ``rerun`` / ``foxglove``, checked before anything runs).
+
     Returns the summary written to run.json: the configuration, the per-update metrics rows, the
     episode (observations, update times, behaviour) and per update the hypotheses with F's verdict,
-    Γ*'s size and ε, and the generator's last rationale.
+    Γ*'s size and ε, and the generator's last rationale. run.json is strict JSON: a value that is
+    not a number (no feasible hypothesis: no minADE; an empty Γ*: no coverage / oracle) is null.
+    The method, proposer and seed are checked before anything is computed (InputError).
+
+    ``target``: the recorded vehicle to forecast in a CommonRoad file (default: the file's
+    default target, named in a log line). ``export_commonroad``: also write the file back with the
+    last update's feasible hypotheses as the target's prediction (CommonRoad files only).
     """
+    check_run_options(method, vlm, seed)
+    if rerun or mcap:
+        from ..viz.recording import require_writers
+
+        require_writers(rerun=rerun, mcap=mcap)
     tk = resolve_toolkit(toolkit)
-    sc = tk.make_scenario(task)
+    sc = _with_target(tk.make_scenario(task), task, target, export_commonroad)
     episode = tk.make_episode(sc, seed)
     gts = ground_truths(sc, episode, tk)
+    tid = sc.target_id if getattr(sc, "recording", None) is not None else None
     res = run_method_episode(
-        task, method, seed, vlm=vlm, base_url=base_url, toolkit=tk, gts=gts, keep=True
+        task,
+        method,
+        seed,
+        vlm=vlm,
+        base_url=base_url,
+        toolkit=tk,
+        gts=gts,
+        keep=True,
+        target_id=tid,
     )
     summary: dict[str, Any] = {
         "task": sc.id,
         "method": res.rows[0]["method"] if res.rows else method,
         "proposer": res.rows[0]["proposer"] if res.rows else vlm,
         "seed": seed,
+        "target_id": tid,
         "dt_s": sc.dt_s,
         "horizon_s": sc.horizon_s,
         "n_hypotheses": int(sc.spec.evaluation.n_hypotheses),
@@ -68,12 +99,21 @@ def run_episode(
                 "feasible": r.feasible.tolist(),
                 "rationale": r.rationale,
                 "extra": r.extra,
+                "tree": _tree_counts(rec.events),
             }
         )
+    if rerun or mcap:
+        from ..viz.recording import build_recording, record_run
+
+        meta = {k: summary[k] for k in ("task", "method", "proposer", "seed")}
+        recording = build_recording(sc, episode, res.records, gts, meta=meta)
+        summary["recordings"] = record_run(recording, rerun=rerun, mcap=mcap)
+    if export_commonroad:
+        summary["export_commonroad"] = _export_last(sc, res, export_commonroad)
     if out:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "run.json").write_text(json.dumps(summary, default=_default, indent=1))
+        (out / "run.json").write_text(dumps_json(summary, indent=1))
         if summary["figures"]:
             for rec, gt in zip(res.records, gts, strict=True):
                 r = rec.result
@@ -95,9 +135,70 @@ def run_episode(
     return summary
 
 
-def _default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
+def _with_target(sc: Any, task: str, target: int | None, export: Any) -> Any:
+    """The scenario with ``--target`` applied; both options refused for non-recorded tasks."""
+    if getattr(sc, "recording", None) is None:
+        for flag, val in (("--target", target), ("--export-commonroad", export)):
+            if val is not None:
+                raise InputError(
+                    f"{flag}: {task} is not a CommonRoad file; {flag} applies to recorded "
+                    "traffic only (pass a .xml file)"
+                )
+        return sc
+    from ..sim.recorded import scenario_for_run
+
+    return scenario_for_run(sc, 0, sc.target_id if target is None else target)
+
+
+def _export_last(sc: Any, res: Any, path: str | Path) -> str:
+    """Write the CommonRoad file back with the last update's feasible hypotheses."""
+    from ..export.commonroad import export_commonroad
+
+    rec = res.records[-1]
+    hyps = np.asarray(rec.result.hypotheses, float)[np.asarray(rec.result.feasible, bool)]
+    if len(hyps) == 0:
+        raise GeneratorFailed(
+            f"--export-commonroad: the last update (M{rec.row['update']}) has no feasible "
+            "hypothesis to export; try another method or seed"
+        )
+    return str(export_commonroad(sc, hyps, float(rec.context.t0_s), path))
+
+
+def _tree_counts(events: list[Any]) -> list[dict[str, int]]:
+    from ..viz.recording import tree_counts
+
+    return tree_counts(events)
+
+
+def check_run_options(method: str, vlm: str, seed: int) -> None:
+    """Fail at once, naming the option, on a method, proposer or seed that cannot run."""
+    from ..reasoning.registry import GENERATOR_METHODS, check_method
+    from .plan import check_proposer
+
+    check_method(method, "--method")
+    if method in GENERATOR_METHODS:
+        check_proposer(vlm, "--vlm")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InputError(f"--seed must be a whole number ≥ 0 (it seeds numpy), got {seed!r}")
+
+
+def json_safe(o: Any) -> Any:
+    """``o`` with numpy values as Python ones and every NaN / ±inf as None (JSON null)."""
+    if isinstance(o, dict):
+        return {str(k): json_safe(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [json_safe(v) for v in o]
     if isinstance(o, np.ndarray):
-        return o.tolist()
+        return json_safe(o.tolist())
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if o is None or isinstance(o, str | int | bool):
+        return o
     return str(o)
+
+
+def dumps_json(o: Any, **kw: Any) -> str:
+    """Strict JSON (``allow_nan=False``) of :func:`json_safe` of ``o``."""
+    return json.dumps(json_safe(o), allow_nan=False, **kw)

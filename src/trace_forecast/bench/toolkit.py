@@ -30,6 +30,7 @@ class Toolkit:
         metrics: a module-like object with ``coverage``, ``oracle_curve``, ``first_cover_index``,
             ``hit``, ``min_ade_fde`` (evaluate.metrics).
         render_scene: the figure renderer (``viz.render.render_scene``) or None.
+        render_grid: the printable grid of scenes (``viz.render.render_grid``, Fig. 4) or None.
     """
 
     make_scenario: Any
@@ -40,6 +41,7 @@ class Toolkit:
     load_critic: Any
     metrics: Any
     render_scene: Any = None
+    render_grid: Any = None
 
 
 def _world_model(sc: Any) -> Any:
@@ -93,6 +95,12 @@ def _render_scene(*args: Any, **kw: Any) -> bytes:
     return render_scene(*args, **kw)
 
 
+def _render_grid(*args: Any, **kw: Any) -> bytes:
+    from ..viz.render import render_grid
+
+    return render_grid(*args, **kw)
+
+
 class _LazyMetrics:
     def __getattr__(self, name: str) -> Any:
         return getattr(import_module("trace_forecast.evaluate.metrics"), name)
@@ -111,6 +119,7 @@ def default_toolkit() -> Toolkit:
         load_critic=_load_critic,
         metrics=_LazyMetrics(),
         render_scene=_render_scene,
+        render_grid=_render_grid,
     )
 
 

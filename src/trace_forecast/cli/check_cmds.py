@@ -3,74 +3,96 @@
 from __future__ import annotations
 
 import json
+import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from .main import app
 
+if TYPE_CHECKING:
+    from ..core import Verdict
 
-def load_trajectory_file(path: str | Path) -> dict[str, Any]:
-    """Read a trajectory FILE: ``{"t0_s", "dt_s", "trajectories": [[[x, y, (heading, speed)], ...]]}``."""
-    from ..errors import TrajectoryError
+_JSON_ROWS = 4096  # verdicts per write when streaming --json
 
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except OSError as e:
-        raise TrajectoryError(f"{p}: cannot read the file: {e.strerror}") from e
-    except json.JSONDecodeError as e:
-        raise TrajectoryError(
-            f"{p}: not valid JSON (line {e.lineno}, column {e.colno}): {e.msg}"
-        ) from e
-    if not isinstance(data, dict) or not isinstance(data.get("trajectories"), list):
-        raise TrajectoryError(
-            f'{p}: expected an object {{"t0_s": 0.0, "dt_s": ..., "trajectories": [[[x, y, heading, '
-            f"speed], ...], ...]}}"
+
+def load_trajectory_file(path: str | Path, t0_s: float | None = None) -> dict[str, Any]:
+    """Read and validate a whole trajectory FILE into memory: ``{"t0_s", "dt_s", "trajectories"}``
+    with one ``(T, D)`` float array per trajectory (see :mod:`trace_forecast.world.trajectory_file`;
+    :func:`check_file` streams instead, for files of any size)."""
+    from ..world.trajectory_file import read_trajectory_file
+
+    header, arrays = read_trajectory_file(path, t0_s)
+    return {"t0_s": header.t0_s, "dt_s": header.dt_s, "trajectories": arrays}
+
+
+def check_verdicts(task: str, path: str | Path, t0_s: float | None = None) -> Verdict:
+    """Judge every trajectory in a FILE against scenario ``task``: one :class:`Verdict` over all of
+    them, in file order. The file is streamed in batches (bounded memory) and fully validated
+    before anything is returned; ``t0_s`` overrides the file's.
+
+    Raises:
+        TrajectoryFileError: the file is unusable, or its ``dt_s`` is not the scenario's.
+    """
+    import numpy as np
+
+    from ..core import Verdict
+    from ..errors import TrajectoryFileError
+    from ..scenario.registry import make_scenario
+    from ..world.model import WorldModel
+    from ..world.trajectory_file import iter_batches
+
+    sc = make_scenario(task)
+    header, batches = iter_batches(path, t0_s)
+    if abs(header.dt_s - sc.dt_s) > 1e-9 * max(1.0, sc.dt_s):
+        raise TrajectoryFileError(
+            str(path),
+            "dt_s",
+            f"dt_s = {header.dt_s} does not match scenario {sc.id} (dt_s = {sc.dt_s}); resample"
+            " the trajectories onto the scenario's grid",
         )
-    return data
+    wm = WorldModel(sc)
+    idx, feas, first, reasons = [], [], [], []
+    interned: dict[tuple[str, ...], list[str]] = {}
+    for b in batches:
+        v = wm.check(b.array, t0_s=header.t0_s)
+        idx.append(b.index)
+        feas.append(v.feasible)
+        first.append(v.first_violation_step)
+        # One shared list per distinct reason set: 10^6 verdicts hold a few lists, not 10^6.
+        reasons.extend(interned.setdefault(tuple(r), list(r)) for r in v.reasons)
+    if not idx:
+        return Verdict(np.zeros(0, bool), np.zeros(0, np.int64), [])
+    order = np.argsort(np.concatenate(idx), kind="stable")
+    return Verdict(
+        feasible=np.concatenate(feas)[order],
+        first_violation_step=np.concatenate(first)[order],
+        reasons=[reasons[i] for i in order.tolist()],
+    )
 
 
 def check_file(task: str, path: str | Path, t0_s: float | None = None) -> list[dict[str, Any]]:
     """Judge every trajectory in a FILE against scenario ``task``; one verdict dict per trajectory
     (``feasible``, ``reasons``, ``first_violation_step``), in file order."""
-    import numpy as np
+    return check_verdicts(task, path, t0_s).to_json()
 
-    from ..errors import TrajectoryError
-    from ..scenario.registry import make_scenario
-    from ..world.model import WorldModel
 
-    sc = make_scenario(task)
-    data = load_trajectory_file(path)
-    dt = data.get("dt_s", sc.dt_s)
-    if not isinstance(dt, (int, float)) or abs(float(dt) - sc.dt_s) > 1e-9 * max(1.0, sc.dt_s):
-        raise TrajectoryError(
-            f"{path}: dt_s = {dt} does not match scenario {sc.id} (dt_s = {sc.dt_s}); resample the"
-            f" trajectories onto the scenario's grid"
+def _json_chunks(v: Verdict) -> Iterator[str]:
+    """``json.dumps(v.to_json())``, byte for byte, in pieces of :data:`_JSON_ROWS` verdicts."""
+    from ..core import Verdict as _V
+
+    n = len(v)
+    yield "["
+    for s in range(0, n, _JSON_ROWS):
+        part = _V(
+            v.feasible[s : s + _JSON_ROWS],
+            v.first_violation_step[s : s + _JSON_ROWS],
+            v.reasons[s : s + _JSON_ROWS],
         )
-    t0 = float(data.get("t0_s", 0.0)) if t0_s is None else float(t0_s)
-    wm = WorldModel(sc)
-    out: list[dict[str, Any] | None] = [None] * len(data["trajectories"])
-    groups: dict[tuple[int, ...], list[int]] = {}
-    arrays = []
-    for i, t in enumerate(data["trajectories"]):
-        try:
-            a = np.asarray(t, dtype=float)
-        except (TypeError, ValueError) as e:
-            raise TrajectoryError(f"{path}: trajectories[{i}] is not a list of numeric rows") from e
-        if a.ndim != 2 or a.shape[1] not in (2, 4) or a.shape[0] < 2:
-            raise TrajectoryError(
-                f"{path}: trajectories[{i}] must have >= 2 rows of [x, y] or [x, y, heading, speed],"
-                f" got shape {a.shape}"
-            )
-        arrays.append(a)
-        groups.setdefault(a.shape, []).append(i)
-    for idx in groups.values():  # one batch per (T, D) so ragged files work
-        verdicts = wm.check(np.stack([arrays[i] for i in idx]), t0_s=t0).to_json()
-        for i, v in zip(idx, verdicts, strict=True):
-            out[i] = v
-    return [v for v in out if v is not None]
+        yield (", " if s else "") + json.dumps(part.to_json())[1:-1]
+    yield "]"
 
 
 @app.command()
@@ -83,22 +105,27 @@ def check(
     ),
 ) -> None:
     """Judge trajectories with the world model: feasible, reason codes, first violating step."""
-    verdicts = check_file(task, file, t0)
+    verdicts = check_verdicts(task, file, t0)
     if as_json:
-        typer.echo(json.dumps(verdicts))
+        for piece in _json_chunks(verdicts):
+            sys.stdout.write(piece)
+        sys.stdout.write("\n")
+        sys.stdout.flush()
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=f"{task}: {sum(v['feasible'] for v in verdicts)}/{len(verdicts)} feasible")
+    n_ok = int(verdicts.feasible.sum())
+    table = Table(title=f"{escape(task)}: {n_ok}/{len(verdicts)} feasible")
     for col in ("#", "feasible", "first violation", "reasons"):
         table.add_column(col)
-    for i, v in enumerate(verdicts):
+    for i, v in enumerate(verdicts.to_json()):
         step = v["first_violation_step"]
         table.add_row(
             str(i),
             "[green]yes[/]" if v["feasible"] else "[red]no[/]",
             "" if step < 0 else str(step),
-            ", ".join(v["reasons"]),
+            escape(", ".join(v["reasons"])),
         )
     Console().print(table)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
@@ -55,31 +54,48 @@ def train(
     ),
     json_out: bool = typer.Option(False, "--json", help="print a JSON summary"),
 ) -> None:
-    """Train the critic on randomised variants of the five tasks; writes critic.pt + critic.json."""
+    """Train the critic on randomised variants of the five tasks; writes critic.pt + critic.json.
+
+    With --json, stdout holds only the JSON summary; progress goes to stderr (a bar on a
+    terminal, a plain line every ~5 % of the steps in a pipe or log file)."""
+    _at_least(("--steps", steps, 1), ("--seed", seed, 0), ("--variants", variants, 1))
+    import contextlib
+    import sys
+
     from ..critic.config import recipe
     from ..critic.train import train_critic
 
-    res = train_critic(
-        cfg=recipe(
-            noise_dim=noise_dim,
-            road_margin_frac=road_margin,
-            batch_div_weight=batch_div,
-            group_batch_frac=group_batches,
-            hinge_linear=hinge_linear,
-            noise_only_heads=noise_only_heads,
-            fit_match=fit_match,
-            fit_weight=fit_weight,
-            beta=beta,
-            constraint_encoder=constraint_encoder,
-        ),
-        steps=steps,
-        seed=seed,
-        out_dir=out,
-        resume=resume,
-        threads=threads or None,
-        n_variants=variants,
-        progress=not json_out,
-    )
+    # --json: stdout is the summary alone. Everything training prints (rich's progress on its
+    # global console, which writes to whatever sys.stdout is at the time) goes to stderr.
+    quiet = contextlib.redirect_stdout(sys.stderr) if json_out else contextlib.nullcontext()
+    with quiet:
+        if json_out:
+            print(
+                f"critic train: building the training data ({variants} variants per task "
+                f"family), then {steps} steps",
+                flush=True,
+            )
+        res = train_critic(
+            cfg=recipe(
+                noise_dim=noise_dim,
+                road_margin_frac=road_margin,
+                batch_div_weight=batch_div,
+                group_batch_frac=group_batches,
+                hinge_linear=hinge_linear,
+                noise_only_heads=noise_only_heads,
+                fit_match=fit_match,
+                fit_weight=fit_weight,
+                beta=beta,
+                constraint_encoder=constraint_encoder,
+            ),
+            steps=steps,
+            seed=seed,
+            out_dir=out,
+            resume=resume,
+            threads=threads or None,
+            n_variants=variants,
+            progress=True,
+        )
     last = res["history"][-1] if res["history"] else [steps, float("nan")] * 2
     summary = {
         "out_dir": res["out_dir"],
@@ -88,9 +104,20 @@ def train(
         "device": res["device"],
         "final_loss": last[1],
     }
+    from ..bench.single import dumps_json
+
     typer.echo(
-        json.dumps(summary) if json_out else f"wrote {out}/critic.pt and critic.json: {summary}"
+        dumps_json(summary) if json_out else f"wrote {out}/critic.pt and critic.json: {summary}"
     )
+
+
+def _at_least(*checks: tuple[str, int, int]) -> None:
+    """One clear InputError for the first option below its minimum."""
+    from ..errors import InputError
+
+    for name, value, low in checks:
+        if value < low:
+            raise InputError(f"{name} must be at least {low}, got {value}")
 
 
 @critic_app.command("eval")
@@ -110,6 +137,7 @@ def evaluate(
     json_out: bool = typer.Option(False, "--json", help="print JSON per task"),
 ) -> None:
     """Accept rate and novel coverage per sample of the critic vs a random-perturbation baseline."""
+    _at_least(("--episodes", episodes, 1), ("--seed", seed, 0), ("--backtrack", backtrack, 1))
     from ..critic.evaluate import evaluate_critic
     from ..critic.inference import load_critic
 
@@ -121,9 +149,10 @@ def evaluate(
         split=split,
     )
     if json_out:
-        typer.echo(json.dumps(res, indent=2))
+        from ..bench.single import dumps_json
+
+        typer.echo(dumps_json(res, indent=2))
         return
-    from rich.console import Console
     from rich.table import Table
 
     tab = Table(title="critic vs random perturbation (same parents, same number of samples)")
@@ -148,4 +177,6 @@ def evaluate(
             "inf" if ratio is None else f"{ratio:.1f}x",
             f"{r['mean_distance_m']:.1f}",
         )
-    Console().print(tab)
+    from .console import print_wide
+
+    print_wide(tab)

@@ -26,7 +26,7 @@ def run_groundtruth(
     only loads) plus ``task, seed, update, t0_s, cached, build_seconds, position_offset_m``. With
     ``out``, writes the trajectories in the DESIGN.md FILE format (``t0_s, dt_s, trajectories``).
     """
-    from ..errors import TraceError
+    from ..errors import InputError
     from ..evaluate.groundtruth import ground_truth
     from ..scenario.registry import make_scenario
     from ..sim.episode import make_episode
@@ -34,17 +34,18 @@ def run_groundtruth(
     sc = make_scenario(task)
     ep = make_episode(sc, seed)
     if not 0 <= update < ep.n_updates:
-        raise TraceError(
+        raise InputError(
             f"--update {update} is out of range: this episode has updates 0..{ep.n_updates - 1}"
             f" (M1..M{ep.n_updates})"
         )
     est = ep.estimate(update)
     if show_progress:
+        from rich.markup import escape
         from rich.progress import Progress
 
         with Progress(transient=True, console=_stderr()) as bar:
-            job = bar.add_task(
-                f"Γ* {sc.id} M{update + 1}", total=sc.spec.evaluation.lattice.segments
+            job = bar.add_task(  # a user file's id may hold "[...]": not markup
+                f"Γ* {escape(sc.id)} M{update + 1}", total=sc.spec.evaluation.lattice.segments
             )
 
             def tick(level: int, n_levels: int, nodes: int) -> None:
@@ -71,12 +72,13 @@ def run_groundtruth(
         "position_offset_m": list(gt.position_offset_m),
     }
     if out is not None:
+        from ..world.trajectory_file import write_trajectory_file
+
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         # Full precision: lattice members sit exactly at the kinematic limits (levels ±1), and the
         # world model's tolerances are ~1e-6 relative, so rounded rows could read as infeasible.
-        doc = {"t0_s": gt.t0_s, "dt_s": gt.dt_s, "trajectories": gt.trajectories.tolist()}
-        out.write_text(json.dumps(doc))
+        write_trajectory_file(out, gt.t0_s, gt.dt_s, gt.trajectories)
     return result
 
 

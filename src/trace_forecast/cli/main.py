@@ -21,6 +21,7 @@ def _register() -> None:
         gt_cmds,  # noqa: F401
         propose_cmds,  # noqa: F401
         run_cmds,  # noqa: F401
+        traffic_cmds,  # noqa: F401
         world_cmds,  # noqa: F401
     )
 
@@ -42,12 +43,15 @@ def main() -> None:
 
 
 def print_error(e: BaseException | str) -> None:
-    """One ``error: ...`` line on stderr. The text is escaped: ``[x, y]``, ``[s]`` or a path holding
-    ``[/]`` are printed as they are, never read as rich markup."""
+    """One ``error: ...`` line on stderr. The text is printed as it is, never read as rich markup:
+    ``[x, y]``, ``[s]``, a path holding ``[/]`` or ending in a backslash come out unchanged."""
     from rich.console import Console
-    from rich.markup import escape
+    from rich.text import Text
 
-    Console(stderr=True, soft_wrap=True).print(f"[bold red]error:[/] {escape(str(e))}")
+    from ..propose.redact import redact  # a server may have echoed a key into the message
+
+    line = Text.assemble(("error:", "bold red"), " ", redact(str(e)))
+    Console(stderr=True, soft_wrap=True, highlight=False).print(line)
 
 
 @app.command()

@@ -14,7 +14,14 @@ import numpy as np
 import typer
 
 from .main import app
-from .recording import CACHE_HELP, TRANSCRIPT_HELP, record_vlm
+from .recording import (
+    CACHE_HELP,
+    RETRIES_HELP,
+    TIMEOUT_HELP,
+    TRANSCRIPT_HELP,
+    record_vlm,
+    vlm_limits,
+)
 
 
 def build_request(
@@ -30,12 +37,14 @@ def build_request(
 ):
     """The :class:`~trace_forecast.core.ProposalRequest` for update ``update_index`` of an episode.
 
-    The node is the single estimated state (``estimate(i).state``), the horizon the scenario's full
-    ``n_steps``, the observations those received up to the update time.
+    The node is the single estimated state, moved to the nearest legal position inside the
+    observation gate like every method's start (``observe.estimate.legal_start``), the horizon the
+    scenario's full ``n_steps``, the observations those received up to the update time.
     """
     from ..core import ProposalRequest
+    from ..observe.estimate import legal_start
 
-    est = episode.estimate(update_index)
+    est = legal_start(scenario, episode.estimate(update_index))
     t0 = float(est.t_s)
     obs = tuple(episode.observations_until(update_index))
     return ProposalRequest(
@@ -65,15 +74,25 @@ def run_propose(
     strategy: str = "tot",
     out: Path | None = None,
     render: bool = True,
+    timeout_s: float | None = None,
+    retries: int | None = None,
 ) -> dict[str, Any]:
     """Propose ``k`` hypotheses for one update of a seeded episode and judge them.
 
     Returns the result as a dict in the DESIGN.md FILE format (``t0_s``, ``dt_s``,
     ``trajectories``) plus ``task``, ``seed``, ``update``, ``proposer``, ``rationale``, ``usage``,
-    ``dropped`` and ``verdicts`` (the world model's, one per trajectory). Writes it to ``out``
-    (and a picture of the proposals with their verdicts to ``out`` with suffix ``.png``).
+    ``dropped`` (unusable trajectories of the answer by code) and ``verdicts`` (the world model's,
+    one per trajectory). Writes it to ``out`` (and a picture of the proposals with their verdicts
+    to ``out`` with suffix ``.png``).
+
+    ``timeout_s`` [s] / ``retries``: per-attempt timeout and retries (None: environment, else the
+    defaults, see :func:`~trace_forecast.propose.registry.call_limits`).
+
+    Raises GeneratorFailed (exit code 4) when the call failed (``backend.*``, ``parse.empty``) or
+    no trajectory could be read from the answer; nothing is written then.
     """
     from ..errors import TraceError
+    from ..propose.failures import failed_codes
     from ..propose.registry import make_proposer
     from ..scenario.registry import make_scenario
     from ..sim.episode import make_episode
@@ -86,9 +105,14 @@ def run_propose(
         raise TraceError(
             f"--update {update} is out of range: this episode has updates 0..{n_up - 1} (M1..M{n_up})"
         )
-    proposer = make_proposer(vlm, base_url=base_url, seed=seed)
+    proposer = make_proposer(
+        vlm, base_url=base_url, seed=seed, timeout_s=timeout_s, max_retries=retries
+    )
     req = build_request(sc, ep, update, k=k, strategy=strategy, seed=seed)
     prop = proposer.propose(req)
+    failed = failed_codes(prop.dropped)
+    if failed or len(prop.trajectories) == 0:
+        raise _generator_failed(proposer, prop, failed)
     traj = np.asarray(prop.trajectories, dtype=float).reshape(-1, req.horizon_steps + 1, 4)
     verdicts = WorldModel(sc).check(traj, t0_s=req.t0_s) if len(traj) else None
     u = prop.usage
@@ -98,7 +122,9 @@ def run_propose(
         "update": update,
         "t0_s": req.t0_s,
         "dt_s": sc.dt_s,
-        "trajectories": traj.round(4).tolist(),
+        # Full precision: JSON floats round-trip exactly, so `check` on this file re-judges
+        # the very trajectories judged here (issue 11 item 5; docs/world.md, "Tolerances").
+        "trajectories": traj.tolist(),
         "proposer": prop.proposer,
         "rationale": prop.rationale,
         "usage": {
@@ -122,6 +148,22 @@ def run_propose(
                 sc, ep, update, traj, verdicts, out.with_suffix(".png"), prop.proposer
             )
     return result
+
+
+def _generator_failed(proposer: Any, prop: Any, failed: list[str]) -> Exception:
+    """GeneratorFailed for a call that failed or whose answer held no usable trajectory."""
+    from ..errors import GeneratorFailed
+    from ..propose.failures import format_counts
+
+    last = getattr(proposer, "last_failure", None)
+    if failed and last is not None:
+        return GeneratorFailed(last.message)
+    drops = format_counts(prop.dropped) or "no trajectories in it"
+    return GeneratorFailed(
+        f"{prop.proposer} answered, but no usable trajectory could be read from it ({drops}); "
+        "record the raw answer with --transcript FILE to see it, and use a model that follows "
+        "the JSON answer format (docs/vlm.md)"
+    )
 
 
 def _render(sc, ep, update: int, traj, verdicts, png: Path, proposer: str) -> str | None:
@@ -158,21 +200,40 @@ def propose(
     as_json: bool = typer.Option(False, "--json", help="print the result JSON instead of a table"),
     transcript: Path | None = typer.Option(None, "--transcript", help=TRANSCRIPT_HELP),
     vlm_cache: Path | None = typer.Option(None, "--vlm-cache", help=CACHE_HELP),
+    timeout_s: float | None = typer.Option(None, "--timeout-s", help=TIMEOUT_HELP),
+    retries: int | None = typer.Option(None, "--retries", help=RETRIES_HELP),
 ) -> None:
-    """Ask a proposer for hypotheses at one update of a seeded episode; judge them; save and draw."""
+    """Ask a proposer for hypotheses at one update of a seeded episode; judge them; save and draw.
+
+    Exits with code 4 when the generator failed (error status, reset, timeout, an empty answer)
+    or its answer held no usable trajectory.
+    """
     record_vlm(transcript, vlm_cache)
+    vlm_limits(timeout_s, retries)
     out = out or Path(f"propose-{Path(task).stem}.json")
     res = run_propose(
-        task, vlm=vlm, base_url=base_url, k=k, seed=seed, update=update, strategy=strategy, out=out
+        task,
+        vlm=vlm,
+        base_url=base_url,
+        k=k,
+        seed=seed,
+        update=update,
+        strategy=strategy,
+        out=out,
+        timeout_s=timeout_s,
+        retries=retries,
     )
     if as_json:
         typer.echo(json.dumps({k_: v for k_, v in res.items() if k_ != "trajectories"}, indent=1))
         return
     from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
+
+    from ..propose.failures import format_counts
 
     con = Console()
-    tab = Table(title=f"{res['task']} update M{update + 1}, proposer {res['proposer']}")
+    tab = Table(title=Text(f"{res['task']} update M{update + 1}, proposer {res['proposer']}"))
     for col in ("#", "feasible", "reasons", "first violation"):
         tab.add_column(col)
     for i, v in enumerate(res["verdicts"]):
@@ -187,5 +248,7 @@ def propose(
     con.print(
         f"accepted {n_ok}/{len(res['verdicts'])}; calls {res['usage']['calls']}, tokens {res['usage']['tokens']}"
     )
-    con.print(res["rationale"])
-    con.print(f"wrote {out}" + (f" and {res['image']}" if res.get("image") else ""))
+    if res["dropped"]:
+        con.print(Text(f"dropped from the answer: {format_counts(res['dropped'])}"))
+    con.print(Text(res["rationale"]))  # model text: never read as rich markup
+    con.print(Text(f"wrote {out}" + (f" and {res['image']}" if res.get("image") else "")))

@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from .main import app
-from .recording import CACHE_HELP, TRANSCRIPT_HELP, record_vlm
+from .recording import (
+    CACHE_HELP,
+    RETRIES_HELP,
+    TIMEOUT_HELP,
+    TRANSCRIPT_HELP,
+    record_vlm,
+    report_bench_generator,
+    report_generator,
+    vlm_limits,
+)
+
+RERUN_HELP = "also record the run to this Rerun .rrd file (extra: rerun)"
+MCAP_HELP = "also record the run to this MCAP file for Foxglove (extra: foxglove)"
 
 
 def _split(values: list[str] | None) -> tuple[str, ...] | None:
@@ -21,7 +32,7 @@ def _split(values: list[str] | None) -> tuple[str, ...] | None:
 
 @app.command()
 def run(
-    task: Annotated[str, typer.Argument(help="scenario id (T1..T5) or YAML path")],
+    task: Annotated[str, typer.Argument(help="scenario id (T1..T5), YAML or CommonRoad XML path")],
     method: Annotated[
         str, typer.Option(help="cot|giot|tot|trace|trace-nocritic|cv|ctrv|uniform")
     ] = "trace",
@@ -40,33 +51,65 @@ def run(
     as_json: Annotated[bool, typer.Option("--json", help="print run.json to stdout")] = False,
     transcript: Annotated[Path | None, typer.Option(help=TRANSCRIPT_HELP)] = None,
     vlm_cache: Annotated[Path | None, typer.Option(help=CACHE_HELP)] = None,
+    timeout_s: Annotated[float | None, typer.Option("--timeout-s", help=TIMEOUT_HELP)] = None,
+    retries: Annotated[int | None, typer.Option("--retries", help=RETRIES_HELP)] = None,
+    rerun: Annotated[Path | None, typer.Option(help=RERUN_HELP)] = None,
+    mcap: Annotated[Path | None, typer.Option(help=MCAP_HELP)] = None,
+    target: Annotated[
+        int | None, typer.Option(help="CommonRoad file: the recorded vehicle id to forecast")
+    ] = None,
+    export_commonroad: Annotated[
+        Path | None,
+        typer.Option(help="CommonRoad file: write it back with the forecast as the prediction"),
+    ] = None,
 ) -> None:
     """Run one episode of a method; print a summary, write DIR/run.json and DIR/update_M*.png."""
     from ..bench.single import run_episode
+    from ..viz.recording import require_writers
 
+    require_writers(rerun=rerun, mcap=mcap)  # before anything runs: a missing extra fails at once
     record_vlm(transcript, vlm_cache)
+    vlm_limits(timeout_s, retries)  # checked (exit 3) before anything runs
 
     if no_critic and method == "trace":
         method = "trace-nocritic"
     out = out or Path("runs") / f"{Path(task).stem}-{method}-seed{seed}"
     summary = run_episode(
-        task, method=method, vlm=vlm, seed=seed, out=out, base_url=base_url, figures=figures
+        task,
+        method=method,
+        vlm=vlm,
+        seed=seed,
+        out=out,
+        base_url=base_url,
+        figures=figures,
+        rerun=rerun,
+        mcap=mcap,
+        target=target,
+        export_commonroad=export_commonroad,
     )
     if as_json:
-        typer.echo(json.dumps(summary, default=str))
-        return
-    _print_summary(summary, out)
+        from ..bench.single import dumps_json
+
+        typer.echo(dumps_json(summary))
+    else:
+        _print_summary(summary, out)
+    # Exit 4 if an update failed entirely (every generator call failed); a note if some calls did.
+    report_generator(summary["updates"], str(out / "run.json"))
 
 
 def _print_summary(summary: dict, out: Path) -> None:
     from rich import box
-    from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
 
     rows = summary["updates"]
     t = Table(
-        title=f"{summary['task']} · {summary['method']} · proposer {summary['proposer']} · "
-        f"seed {summary['seed']}",
+        # Text, not str: a task path or a proposer spec holding "[...]" is not rich markup.
+        title=Text(
+            f"{summary['task']} · {summary['method']} · proposer {summary['proposer']} · "
+            f"seed {summary['seed']}"
+            + (f" · target {summary['target_id']}" if summary.get("target_id") is not None else "")
+        ),
         box=box.SIMPLE,
         padding=(0, 1),
     )
@@ -94,12 +137,19 @@ def _print_summary(summary: dict, out: Path) -> None:
             v = v * 1e3 if c == "own_seconds" and v is not None else v
             cells.append("" if v is None else f.format(v))
         t.add_row(*cells)
-    con = Console()
-    con.width = max(con.width, 110)  # the table is wide; let a narrow or non-tty console wrap it
-    con.print(t)
-    con.print(
+    from .console import print_wide
+
+    print_wide(t)
+    # Plain echo: a path may hold "[...]", which rich would read as markup.
+    typer.echo(
         f"wrote {out / 'run.json'}" + (" and update_M*.png" if summary.get("figures") else "")
     )
+    for kind, path in summary.get("recordings", {}).items():
+        typer.echo(f"recorded {kind}: {path}")
+    if summary.get("export_commonroad"):
+        typer.echo(
+            f"wrote {summary['export_commonroad']} (the forecast as the target's prediction)"
+        )
 
 
 @app.command()
@@ -120,11 +170,21 @@ def bench(
     figures: Annotated[bool, typer.Option(help="write the PNG figures")] = True,
     transcript: Annotated[Path | None, typer.Option(help=TRANSCRIPT_HELP)] = None,
     vlm_cache: Annotated[Path | None, typer.Option(help=CACHE_HELP)] = None,
+    timeout_s: Annotated[float | None, typer.Option("--timeout-s", help=TIMEOUT_HELP)] = None,
+    retries: Annotated[int | None, typer.Option("--retries", help=RETRIES_HELP)] = None,
+    record: Annotated[
+        str | None,
+        typer.Option(help="record this TASK:METHOD:RUN (e.g. T2:trace:0) to --rerun/--mcap"),
+    ] = None,
+    rerun: Annotated[Path | None, typer.Option(help=RERUN_HELP)] = None,
+    mcap: Annotated[Path | None, typer.Option(help=MCAP_HELP)] = None,
 ) -> None:
     """Tasks × methods × seeded runs; resumable (DIR/results.sqlite); writes CSV, tables, figures."""
     import os
 
+    rec_files = _bench_record(record, rerun, mcap, tasks, methods, runs)
     record_vlm(transcript, vlm_cache)
+    vlm_limits(timeout_s, retries)  # checked (exit 3) before anything runs
 
     from ..bench.runner import DEFAULT_TASKS, BenchConfig, run_bench
     from ..reasoning.registry import METHODS
@@ -136,7 +196,7 @@ def bench(
         vlm=vlm,
         out=str(out),
         executor=executor,
-        workers=workers or os.cpu_count() or 1,
+        workers=(os.cpu_count() or 1) if workers is None else workers,
         address=address,
         base_url=base_url,
         figures=figures,
@@ -146,3 +206,59 @@ def bench(
         f"wrote {path / 'results.csv'}, {path / 'table1_coverage.md'}, {path / 'table2_invalid.md'}"
     )
     typer.echo((path / "table1_coverage.md").read_text())
+    _bench_recorded(record, rec_files)
+    report_bench_generator(path)  # exit 4 if an update failed entirely (results.csv marks it)
+
+
+def _bench_record(
+    record: str | None,
+    rerun: Path | None,
+    mcap: Path | None,
+    tasks: list[str] | None,
+    methods: list[str] | None,
+    runs: int,
+) -> list[Path]:
+    """Check ``--record`` against the bench (before it runs) and ask its workers to record it."""
+    from ..errors import InputError
+    from ..viz.recording import parse_record_spec, request_recording, require_writers
+
+    if record is None:
+        if rerun or mcap:
+            raise InputError(
+                "bench: --rerun/--mcap record one run; name it with --record TASK:METHOD:RUN"
+            )
+        return []
+    if not (rerun or mcap):
+        raise InputError(f"--record {record}: give --rerun FILE.rrd and/or --mcap FILE.mcap")
+    require_writers(rerun=rerun, mcap=mcap)
+    task, method, run = parse_record_spec(record)
+    from ..bench.runner import DEFAULT_TASKS
+    from ..reasoning.registry import METHODS
+    from ..scenario.registry import make_scenario
+
+    ids = {make_scenario(t).id for t in (_split(tasks) or DEFAULT_TASKS)}
+    sid = make_scenario(task).id
+    if sid not in ids or method not in (_split(methods) or METHODS) or not 0 <= run < runs:
+        raise InputError(
+            f"--record {record}: not one of this bench's runs (tasks {sorted(ids)}, methods "
+            f"{list(_split(methods) or METHODS)}, runs 0..{runs - 1})"
+        )
+    for f in (rerun, mcap):
+        if f is not None and f.exists():
+            f.unlink()  # a file left from before must not pass for this bench's recording
+    request_recording(sid, method, run, rerun=rerun, mcap=mcap)
+    return [f for f in (rerun, mcap) if f is not None]
+
+
+def _bench_recorded(record: str | None, files: list[Path]) -> None:
+    from ..errors import InputError
+
+    missing = [f for f in files if not f.exists()]
+    if missing:
+        raise InputError(
+            f"--record {record}: that run was already stored in this bench folder, so it did not "
+            "run again and nothing was recorded; record it with `trace-forecast run TASK --method "
+            "METHOD --seed RUN --rerun/--mcap FILE` (the same episode) or bench into a fresh --out"
+        )
+    for f in files:
+        typer.echo(f"recorded {record}: {f}")

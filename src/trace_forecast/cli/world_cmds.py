@@ -68,6 +68,9 @@ def show_dict(scenario: Any, seed: int = 0) -> dict[str, Any]:
                 "max_speed_mps": lim.max_speed_mps,
                 "max_accel_mps2": lim.max_accel_mps2,
                 "min_turn_radius_m": lim.min_turn_radius_m,
+                "max_yaw_rate_radps": lim.max_yaw_rate_radps,
+                "max_decel_mps2": lim.max_decel_mps2,
+                "min_speed_mps": lim.min_speed_mps,
                 "footprint_length_m": length,
                 "footprint_width_m": width,
             },
@@ -101,10 +104,11 @@ def scenarios(as_json: bool = typer.Option(False, "--json", help="print JSON")) 
         return
     from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
 
     t = Table("id", "domain", "summary")
     for r in rows:
-        t.add_row(r["id"], r["domain"], r["summary"])
+        t.add_row(*(Text(r[k]) for k in ("id", "domain", "summary")))  # text, not markup
     Console().print(t)
 
 
@@ -113,11 +117,14 @@ def show(
     task: str = typer.Argument(..., help="built-in id (T3 or T3-crossing-v1) or a YAML path"),
     seed: int = typer.Option(0, "--seed", help="episode seed"),
     as_json: bool = typer.Option(False, "--json", help="print JSON"),
+    target: int | None = typer.Option(
+        None, "--target", help="CommonRoad file: the recorded vehicle id to forecast"
+    ),
 ) -> None:
     """Show a scenario, its map layers and one seeded episode."""
     from ..scenario.registry import make_scenario
 
-    sc = make_scenario(task)
+    sc = make_scenario(task, target_id=target)
     d = show_dict(sc, seed)
     if as_json:
         typer.echo(json.dumps(d))
@@ -137,13 +144,16 @@ def render(
     seed: int = typer.Option(0, "--seed", help="episode seed"),
     update: int = typer.Option(-1, "--update", help="update index (0 = M1; -1 = the last)"),
     no_ground_truth: bool = typer.Option(False, "--no-ground-truth", help="skip Γ*"),
+    target: int | None = typer.Option(
+        None, "--target", help="CommonRoad file: the recorded vehicle id to forecast"
+    ),
 ) -> None:
     """Render the map, agents, observations, the true future and (if available) Γ* to a PNG."""
     from ..scenario.registry import make_scenario
     from ..sim.episode import make_episode
     from ..viz.render import render_scene
 
-    sc = make_scenario(task)
+    sc = make_scenario(task, target_id=target)
     ep = make_episode(sc, seed)
     ui = ep.n_updates - 1 if update < 0 else update
     ep.update_step(ui)  # clear error for an out-of-range index

@@ -303,9 +303,36 @@ def train_critic(
     }
 
 
+class _LineProgress:
+    """Progress as plain lines (~20 per run) where rich's live bar would print nothing until the
+    end: its console (stderr under ``critic train --json``) is a pipe or a log file."""
+
+    def __init__(self, console, total: int, done: int) -> None:
+        self.console, self.total, self.done = console, total, done
+        self.every = max(1, total // 20)
+        self.t0 = time.perf_counter()
+
+    def update(self, _task, advance: int = 1, description: str = "") -> None:
+        self.done += advance
+        if self.done % self.every == 0 or self.done == self.total:
+            dt = time.perf_counter() - self.t0
+            self.console.print(
+                f"training step {self.done}/{self.total} ({dt:.0f} s) {description}",
+                markup=False,
+                highlight=False,
+            )
+
+    def stop(self) -> None:
+        pass
+
+
 def _progress(enabled: bool, total: int, done: int):
     if not enabled:
         return None
+    from rich import get_console
+
+    if not get_console().is_terminal:
+        return _LineProgress(get_console(), total, done), None
     from rich.progress import (
         BarColumn,
         Progress,

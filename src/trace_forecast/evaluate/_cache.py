@@ -18,7 +18,7 @@ import numpy as np
 from ..core import StateEstimate
 from ..scenario.scenario import Scenario
 
-CODE_VERSION = 1  # bump when the enumeration changes: old cache entries then miss
+CODE_VERSION = 3  # bump when the enumeration changes: old cache entries then miss
 _ROUND = 4  # decimals the estimate is rounded to in the cache key (0.1 mm, 0.1 mrad)
 
 

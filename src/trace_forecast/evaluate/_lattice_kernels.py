@@ -19,6 +19,7 @@ def roll_segments(
     start: np.ndarray,
     accel: np.ndarray,
     klevel: np.ndarray,
+    kabs: np.ndarray,
     steps: int,
     dt: float,
     vmin: float,
@@ -28,10 +29,12 @@ def roll_segments(
     kmax: float,
     wmax: float,
 ) -> np.ndarray:
-    """``start (B, 4)``, ``accel (B,)`` [m/s²], ``klevel (B,)`` → ``(B, steps, 4)`` waypoints.
+    """``start (B, 4)``, ``accel (B,)`` [m/s²], ``klevel (B,)``, ``kabs (B,)`` [1/m] →
+    ``(B, steps, 4)`` waypoints.
 
-    The curvature of each step is ``klevel × min(kmax, wmax / v_mean)``: a fraction of the
-    tightest legal turn at the step's mean speed (docs/protocol.md).
+    The curvature of each step is ``klevel × min(kmax, wmax / v_mean) + kabs``: a fraction of the
+    tightest legal turn at the step's mean speed plus a fixed curvature (a lane's own curve; a
+    control uses one or the other, docs/protocol.md), clipped to the limits.
     """
     B = start.shape[0]
     out = np.empty((B, steps, 4))
@@ -41,7 +44,7 @@ def roll_segments(
             a = clip_accel(v0, accel[b], dt, vmin, vmax, amax, dmax)
             v1 = v0 + a * dt
             vmean = max(0.5 * (v0 + v1), 1e-9)
-            kap = klevel[b] * min(kmax, wmax / vmean)
+            kap = klevel[b] * min(kmax, wmax / vmean) + kabs[b]
             kap = min(max(kap, -kmax), kmax)
             kap = min(max(kap, -wmax / vmean), wmax / vmean)
             x, y, h = advance(x, y, h, 0.5 * (v0 + v1) * dt, kap)

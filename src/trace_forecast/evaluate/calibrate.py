@@ -1,9 +1,11 @@
 """Calibration of the evaluation protocol: the numbers behind docs/protocol.md.
 
-``python -m trace_forecast.evaluate.calibrate [--seeds 3] [--out docs]`` prints, per task, |Γ*| and
-the time per update, the coverage of one Γ* member, of the constant-velocity trajectory and of a
-random 64-member subset, the oracle@N curve, and how those move with ε; it writes
-``docs/img/oracle_curve.png`` and ``docs/img/calibration.json``. Single-threaded; a few minutes.
+``python -m trace_forecast.evaluate.calibrate [--seeds 3] [--tasks T2 T5] [--out docs]`` prints, per
+task, |Γ*| and the time per update, the coverage of one Γ* member, of the constant-velocity
+trajectory and of a random 64-member subset, the oracle@N curve, and how those move with ε; it
+writes ``docs/img/oracle_curve.png`` and ``docs/img/calibration.json`` and prints the tables of
+docs/protocol.md. ``--tables A.json B.json`` merges earlier runs (e.g. after ``--tasks``) into
+``--out`` and prints their tables. Single-threaded; ~15 minutes for all tasks on a busy 2-core box.
 """
 
 from __future__ import annotations
@@ -147,16 +149,86 @@ def plot(summaries: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def markdown(summaries: list[dict[str, Any]]) -> str:
+    """The three calibration tables of docs/protocol.md from :func:`summarise` results."""
+    lines = [
+        "| task | ε [m] | \\|Γ*\\| median [min, max] | build s median / max | one member: mean / "
+        "median | CV | random 64 | oracle@64 min / mean | oracle@128 min / mean | truth in Γ* |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summaries:
+        b = s["by_eps"]["eps1.0"]
+        i64, i128 = NS.index(64), NS.index(128)
+        truth = round(s["truth_in_gt"] * s["updates"])
+        lines.append(
+            f"| {s['task'].split('-')[0]} | {s['epsilon_m']:g} | {s['size_median']:.0f} "
+            f"[{s['size_min']}, {s['size_max']}] | {s['build_s_median']:.2f} / "
+            f"{s['build_s_max']:.2f} | {_pct(b['member_mean'])} / {_pct(b['member_median'])} | "
+            f"{_pct(b['cv_mean'])} | {_pct(b['random64_mean'])} | {b['oracle_min'][i64]:.3f} / "
+            f"{b['oracle_mean'][i64]:.3f} | {b['oracle_min'][i128]:.3f} / "
+            f"{b['oracle_mean'][i128]:.3f} | {truth}/{s['updates']} |"
+        )
+    lines += [
+        "",
+        "| task | ε [m] | one member (mean) | CV | random 64 | oracle@64 mean | "
+        "oracle@128 min / mean |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in summaries:
+        for f in EPS_FACTORS:
+            b = s["by_eps"][f"eps{f}"]
+            i64, i128 = NS.index(64), NS.index(128)
+            lines.append(
+                f"| {s['task'].split('-')[0]} | {b['epsilon_m']:.2f} (×{f:g}) | "
+                f"{_pct(b['member_mean'])} | {_pct(b['cv_mean'])} | {_pct(b['random64_mean'])} | "
+                f"{b['oracle_mean'][i64]:.3f} | {b['oracle_min'][i128]:.3f} / "
+                f"{b['oracle_mean'][i128]:.3f} |"
+            )
+    lines += [
+        "",
+        "| task | " + " | ".join(f"N={n}" for n in NS) + " |",
+        "|---|" + "---|" * len(NS),
+    ]
+    for s in summaries:
+        b = s["by_eps"]["eps1.0"]
+        row = " | ".join(f"{v:.3f}" for v in b["oracle_mean"])
+        lines.append(f"| {s['task'].split('-')[0]} | {row} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--tasks", nargs="*", default=None)
     p.add_argument("--out", default="docs")
+    p.add_argument(
+        "--tables",
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="print the markdown tables of these calibration.json files (merged in order, a later "
+        "file's task replacing an earlier one's) and write the merge and its figure to --out",
+    )
     a = p.parse_args(argv)
+    out = Path(a.out) / "img"
+    if a.tables:
+        merged: dict[str, dict[str, Any]] = {}
+        for f in a.tables:
+            for s in json.loads(Path(f).read_text()):
+                merged[s["task"]] = s
+        summaries = sorted(merged.values(), key=lambda s: s["task"])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "calibration.json").write_text(json.dumps(summaries, indent=1))
+        plot(summaries, out / "oracle_curve.png")
+        print(markdown(summaries))
+        return
     ids = a.tasks or [i.split("-")[0] for i in builtin_ids()]
     t0 = time.perf_counter()
     summaries = [summarise(calibrate_task(t, a.seeds)) for t in ids]
-    out = Path(a.out) / "img"
     out.mkdir(parents=True, exist_ok=True)
     (out / "calibration.json").write_text(json.dumps(summaries, indent=1))
     plot(summaries, out / "oracle_curve.png")
@@ -171,6 +243,7 @@ def main(argv: list[str] | None = None) -> None:
             f"{s['truth_in_gt']:.2f}"
         )
     print(f"total {time.perf_counter() - t0:.0f}s")
+    print(markdown(summaries))
 
 
 if __name__ == "__main__":

@@ -2,16 +2,20 @@
 
 Enumeration (docs/protocol.md, "Ground truth"):
 
-* **roots** — the estimate's position, with ``heading_samples`` headings evenly spread over
-  ``heading ± heading_sigma`` and ``speed_samples`` speeds over ``speed ± speed_sigma`` (clipped to
-  the limits; duplicates after clipping dropped); if noise put that position where no lattice
-  trajectory survives, the roots move to the nearest position inside the observation gate that
-  gives a non-empty Γ* (:func:`gate_offsets`);
+* **roots** — one position: the start every method gets (the estimate moved to the nearest legal
+  position inside the observation gate, :func:`~trace_forecast.observe.estimate.legal_start`;
+  the estimate itself where it is legal), with ``heading_samples`` headings evenly spread over
+  ``heading ± gate_sigmas · heading_sigma`` and ``speed_samples`` speeds over
+  ``speed ± gate_sigmas · speed_sigma`` (the observation gate, clipped to the limits; duplicates
+  after clipping dropped); if no lattice trajectory survives from there, the other positions of
+  the gate are tried, nearest first (:func:`gate_offsets`);
 * **control lattice** — the horizon (``scenario.n_steps`` steps) is cut into ``segments`` segments;
   each segment holds one (acceleration, curvature) pair: ``accel level × max accel`` (× max decel
   when negative) and ``curvature level × the tightest legal curvature at the step's mean speed``,
   i.e. ``min(1 / min_turn_radius, max_yaw_rate / v)`` (a plain ``× 1 / min_turn_radius`` would be
-  clipped to the same yaw-rate-limited turn at most car speeds, collapsing the levels);
+  clipped to the same yaw-rate-limited turn at most car speeds, collapsing the levels); plus, per
+  acceleration, the map's own lane curvatures (±, :func:`~._rollout.lane_curvatures`) as fixed
+  curvatures, so a car can follow a curved lane (T5's slip lane) and not only approximate it;
 * **BFS** — level by level: every node is continued with every control pair through the one
   kinematic model (:func:`~trace_forecast.sim.kinematics.arc_step`); children that violate F are
   pruned (the world model checks the whole prefix from ``t0_s``, so rules that depend on the
@@ -38,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from ..core import StateEstimate
+from ..observe.estimate import gate_offsets, legal_offsets
 from ..scenario.scenario import Scenario
 from ..scenario.schema import LatticeSpec
 from ..sim.kinematics import wrap_angle
@@ -54,6 +59,7 @@ __all__ = [
     "ground_truth",
     "initial_roots",
     "rollout_tree",
+    "root_offsets",
     "segment_steps",
 ]
 
@@ -75,7 +81,9 @@ class GroundTruth:
         level_sizes: surviving nodes after each BFS level (roots first).
         root_index: ``(M,)`` which root each member starts from.
         position_offset_m: (dx, dy) the roots were moved from the estimate's position [m]; (0, 0)
-            unless noise put the estimate where Γ* is empty (see :func:`ground_truth`).
+            unless noise put the estimate where it is not legal (the methods' start moves by the
+            same offset, :func:`~trace_forecast.observe.estimate.legal_start`) or where Γ* is
+            empty (see :func:`ground_truth`).
     """
 
     trajectories: np.ndarray
@@ -125,39 +133,57 @@ def _is_standard_world(world: Any, sc: Scenario) -> bool:
     )
 
 
-def _spread(center: float, sigma: float, n: int) -> np.ndarray:
-    return np.array([center]) if n <= 1 or sigma <= 0 else center + np.linspace(-sigma, sigma, n)
+def _spread(center: float, half_width: float, n: int) -> np.ndarray:
+    if n <= 1 or half_width <= 0:
+        return np.array([center])
+    return center + np.linspace(-half_width, half_width, n)
 
 
-def initial_roots(sc: Scenario, estimate: StateEstimate, lattice: LatticeSpec) -> np.ndarray:
-    """``(R, 4)`` initial states consistent with Ω(t): estimate position, ±σ heading and speed."""
+def initial_roots(
+    sc: Scenario,
+    estimate: StateEstimate,
+    lattice: LatticeSpec,
+    offsets: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(R, 4)`` initial states covering the observation gate of ŝ(t).
+
+    Positions: the estimate's plus ``offsets`` [m] (default none); headings: ``heading_samples``
+    values over ``h ± gate_sigmas · σ_h``; speeds: ``speed_samples`` over ``v ± gate_sigmas · σ_v``
+    clipped to the speed limits (coinciding samples dropped). Position-major order.
+    """
     lim = sc.limits
+    gate = float(sc.spec.observation.gate_sigmas)
     x, y, h, v = (float(c) for c in np.asarray(estimate.state, dtype=float)[:4])
-    hs = _spread(h, float(estimate.heading_sigma_rad), lattice.heading_samples)
+    hs = _spread(h, gate * float(estimate.heading_sigma_rad), lattice.heading_samples)
     vs = np.clip(
-        _spread(v, float(estimate.speed_sigma_mps), lattice.speed_samples),
+        _spread(v, gate * float(estimate.speed_sigma_mps), lattice.speed_samples),
         lim.min_speed_mps,
         lim.max_speed_mps,
     )
     vs = np.unique(np.round(vs, 12))  # clipping can make samples coincide
     hh, vv = np.meshgrid(wrap_angle(hs), vs, indexing="ij")
-    n = hh.size
-    return np.stack([np.full(n, x), np.full(n, y), hh.ravel(), vv.ravel()], axis=1)
+    off = np.zeros((1, 2)) if offsets is None else np.asarray(offsets, float).reshape(-1, 2)
+    P, n = len(off), hh.size
+    return np.c_[
+        np.repeat(x + off[:, 0], n),
+        np.repeat(y + off[:, 1], n),
+        np.tile(hh.ravel(), P),
+        np.tile(vv.ravel(), P),
+    ]
 
 
-def gate_offsets(estimate: StateEstimate, gate_sigmas: float) -> np.ndarray:
-    """``(K, 2)`` position offsets [m] on a ``0.5 σ`` grid inside the observation gate
-    (``gate_sigmas · σ``), nearest first (then by angle); ``(0, 0)`` first."""
-    sigma = float(estimate.position_sigma_m)
-    if sigma <= 0:
-        return np.zeros((1, 2))
-    g = np.arange(-gate_sigmas, gate_sigmas + 1e-9, 0.5) * sigma
-    dx, dy = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
-    r = np.hypot(dx, dy)
-    inside = r <= gate_sigmas * sigma + 1e-12
-    dx, dy, r = dx[inside], dy[inside], r[inside]
-    order = np.lexsort((np.arctan2(dy, dx), np.round(r, 9)))
-    return np.c_[dx[order], dy[order]]
+def root_offsets(sc: Scenario, estimate: StateEstimate, world: Any) -> np.ndarray:
+    """``(1, 2)`` the root position [m] relative to ŝ(t): the start every method gets
+    (:func:`~trace_forecast.observe.estimate.legal_start`: the nearest legal position inside the
+    observation gate); zeros where nothing in the gate is legal (Γ* is then empty).
+
+    One position, not a spread over the gate: the gate's radius (3 σ = 0.9 m for the cars, 1.5 m
+    for the boats) is at or below the dedup cell and far below ε, so roots spread over it mostly
+    add near-duplicate members (measured: |Γ*| ×1.1–2.7, no update gained the truth;
+    docs/protocol.md).
+    """
+    start = legal_offsets(sc, estimate, world)
+    return start[:1] if len(start) else np.zeros((1, 2))
 
 
 def _dedup_keys(states: np.ndarray, lattice: LatticeSpec) -> np.ndarray:
@@ -256,7 +282,7 @@ def _enumerate(
     node of levels 1.. (concatenated in level order), its parent's index in the level before and
     its control-pair index (into :func:`_controls`); what :func:`rollout_tree` regenerates from."""
     lim, dt = sc.limits, sc.dt_s
-    acc, klev = _controls(lattice, lim)
+    acc, klev, kabs = _controls(sc, lattice)
     C = acc.size
     # Roots are not checked on their own: waypoint 0 is part of every prefix the world model sees.
     prefix = np.asarray(roots, dtype=float)[:, None, :]  # (N, 1, 4)
@@ -269,7 +295,9 @@ def _enumerate(
             break
         n = len(prefix)
         start = np.repeat(prefix[:, -1], C, axis=0)
-        seg = _roll_segment(start, np.tile(acc, n), np.tile(klev, n), steps, dt, lim)
+        seg = _roll_segment(
+            start, np.tile(acc, n), np.tile(klev, n), steps, dt, lim, np.tile(kabs, n)
+        )
         parent = np.repeat(np.arange(n), C)
 
         def feasible(c, prefix=prefix, seg=seg, parent=parent):
@@ -344,18 +372,23 @@ def ground_truth(
             )
     w = world if world is not None else default_world(scenario)
     t_build = time.perf_counter()
-    base = initial_roots(scenario, est, ev.lattice)
-    # The estimate's position first. If noise put it where no lattice trajectory survives (e.g.
-    # the footprint half off the road), Γ* would be empty: move to the nearest position inside
-    # the observation gate that yields one, which is still a state consistent with Ω(t).
-    for off in gate_offsets(est, scenario.spec.observation.gate_sigmas):
-        roots = base + np.r_[off, 0.0, 0.0]
-        leaves, root_idx, tree, sizes = _enumerate(
-            scenario, roots, est.t_s, w, ev.lattice, progress=progress
-        )
-        if len(leaves):
-            break
-    offset = (float(off[0]), float(off[1]))
+    lat = ev.lattice
+    offs = root_offsets(scenario, est, w)
+    roots = initial_roots(scenario, est, lat, offs)
+    leaves, root_idx, tree, sizes = _enumerate(scenario, roots, est.t_s, w, lat, progress)
+    if not len(leaves):
+        # Nothing survives from the legal start (e.g. every continuation soon leaves the road):
+        # try the other positions of the gate, nearest first; still states consistent with Ω(t).
+        tried = offs[0].copy()
+        for off in gate_offsets(est, scenario.spec.observation.gate_sigmas):
+            if np.array_equal(off, tried):
+                continue
+            offs = off[None]
+            roots = initial_roots(scenario, est, lat, offs)
+            leaves, root_idx, tree, sizes = _enumerate(scenario, roots, est.t_s, w, lat, progress)
+            if len(leaves):
+                break
+    offset = (float(offs[0, 0]), float(offs[0, 1]))
     build = time.perf_counter() - t_build
     if cacheable:
         _save(

@@ -2,7 +2,8 @@
 
 The key hashes model, base URL (without credentials), prompt name and version, the messages'
 text, the image's SHA-256, temperature, seed, the answer schema and the output cap. Writes are
-atomic (temp file + rename) so concurrent tree expansion cannot leave a half-written entry.
+atomic (temp file + rename) so concurrent tree expansion cannot leave a half-written entry, and
+redacted (:func:`~trace_forecast.propose.redact.redact_obj`): no key reaches the disk.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse, urlunparse
+
+from .redact import redact_obj
 
 
 def sha256_hex(data: bytes | str) -> str:
@@ -111,12 +114,14 @@ class ResponseCache:
     def put(self, key: str, answer: CachedAnswer, meta: dict[str, Any] | None = None) -> None:
         path = self._path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
-        d = {
-            "text": answer.text,
-            "input_tokens": answer.input_tokens,
-            "output_tokens": answer.output_tokens,
-            **(meta or {}),
-        }
+        d = redact_obj(
+            {
+                "text": answer.text,
+                "input_tokens": answer.input_tokens,
+                "output_tokens": answer.output_tokens,
+                **(meta or {}),
+            }
+        )
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump(d, f)

@@ -85,6 +85,10 @@ class SceneContext:
     give_way: bool  # observer on the target's starboard side in a crossing (target gives way)
     marine: bool
     heading_sigma_rad: float = 0.0  # 1-std uncertainty of the estimated heading
+    # The speed the prior's speed changes scale with [m/s]: the target's limit, except for a
+    # recorded road vehicle (see :func:`speed_scale`); 0 = the limit.
+    speed_scale_mps: float = 0.0
+    speed_sigma_mps: float = 0.0  # 1-std uncertainty of the estimated speed (recorded only)
 
 
 def _orient(points: np.ndarray, heading: float) -> np.ndarray:
@@ -157,12 +161,20 @@ def read_scene(request, start: np.ndarray, start_t_s: float, duration_s: float) 
         line = LineString(best_pts)
         s0 = line.project(p)
         ahead = _tail_from(line, s0)
-        main = LineString(_extend(ahead, ext_m))
-        routes.append(
-            Route(f"follow {best.kind} {best.id}", np.asarray(main.coords), 0, best.width_m / 2)
-        )
+        # A road network in short pieces (CommonRoad lanelets, 7-90 m): continue the lane through
+        # the pieces that start where it ends, so the route follows the road's curve and every
+        # fork (a turn lane at a junction) is a branch of its own.
+        chains = successor_chains(sc, ahead, best.id, reach_m)
+        main = LineString(_extend(chains[0][0], ext_m))
+        name = f"follow {best.kind} {best.id}"
+        routes.append(Route(name, np.asarray(main.coords), 0, best.width_m / 2))
+        for pts, via in chains[1:]:
+            routes.append(_fork_route(pts, via, ext_m))
         for lane in sc.lanes:
-            if lane.id == best.id:
+            # Cheap first: a lane farther than the reach (plus the lanes' widths, where _branch
+            # may join it) can give no branch; real maps have ~10^2 lanes.
+            far = reach_m + 2.0 * (lane.width_m + best.width_m)
+            if lane.id == best.id or lane.polygon.distance(p) > far:
                 continue
             for pts in _allowed_orders(lane):
                 r = _branch(main, LineString(pts), p, reach_m, ext_m, lane)
@@ -204,7 +216,119 @@ def read_scene(request, start: np.ndarray, start_t_s: float, duration_s: float) 
         give_way=give_way,
         marine=sc.domain == "marine",
         heading_sigma_rad=float(getattr(request.estimate, "heading_sigma_rad", 0.0)),
+        **_recorded_speed(sc, duration_s, request.estimate),
     )
+
+
+# A recorded road vehicle's limits are its type's physical ones (CommonRoad: 50.8 m/s, 11.5 m/s²
+# for a car), no scale for what it does next in traffic: the prior's speed changes (fractions of
+# the scale: noise 4 %, speed-ups 10-60 %, slow-downs 20-70 % of min(v, scale)) were sized for the
+# built-in tasks, whose limits (15 m/s) are near the traffic speed and whose horizons are 7.5 s.
+# For a recorded vehicle the largest speed-up is what a comfortable acceleration gives over the
+# time left, so the scale shrinks with the remaining horizon (deeper tree nodes change less).
+COMFORT_ACCEL_MPS2 = 2.0  # a typical firm but comfortable acceleration of a car [m/s²]
+
+
+def speed_scale(sc, duration_s: float) -> float:
+    """The speed [m/s] the prior's speed changes scale with: the target's max speed, or for a
+    recorded vehicle ``COMFORT_ACCEL_MPS2 · duration_s / 0.6`` (its largest speed-up)."""
+    vmax = float(sc.limits.max_speed_mps)
+    if getattr(sc, "recording", None) is None:
+        return vmax
+    return min(vmax, max(COMFORT_ACCEL_MPS2 * float(duration_s) / 0.6, 0.5))
+
+
+def _recorded_speed(sc, duration_s: float, estimate) -> dict[str, float]:
+    if getattr(sc, "recording", None) is None:
+        return {}  # built-in tasks: unchanged (their numbers are published in docs/results.md)
+    return {
+        "speed_scale_mps": speed_scale(sc, duration_s),
+        "speed_sigma_mps": float(getattr(estimate, "speed_sigma_mps", 0.0)),
+    }
+
+
+_JOIN_M = 1.0  # a lane starting this close to where another ends continues it [m]
+_JOIN_DEG = 60.0  # ... if its first direction is within this angle of the other's last one
+_MAX_CHAINS = 6  # continuations kept per request (the straightest first)
+
+
+def _lane_heads(sc) -> list[tuple[object, np.ndarray]]:
+    """Every lane in each allowed travel order, cached on the scenario (read once per map)."""
+    key = "offline_lane_orders"
+    extra = getattr(sc, "_extra", None)
+    if extra is not None and key in extra:
+        return extra[key]
+    out = [(lane, pts) for lane in sc.lanes for pts in _allowed_orders(lane) if len(pts) >= 2]
+    if extra is not None:
+        extra[key] = out
+    return out
+
+
+def _length(pts: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+
+def _direction(a: np.ndarray, b: np.ndarray) -> float:
+    return math.atan2(float(b[1] - a[1]), float(b[0] - a[0]))
+
+
+def successor_chains(
+    sc, ahead: np.ndarray, lane_id: str, reach_m: float
+) -> list[tuple[np.ndarray, tuple]]:
+    """The current lane ``ahead`` (points from the target on) continued through the lanes that
+    start where it ends, up to ``reach_m`` [m] of path: ``[(points, lanes joined)]``, the
+    straightest continuation first (smallest total heading change). Without successors it is
+    ``[(ahead, ())]``. Pure geometry: a lane continues another when its first point lies within
+    ``_JOIN_M`` of the other's last and its first direction is within ``_JOIN_DEG``."""
+    heads = _lane_heads(sc)
+    done: list[tuple[np.ndarray, tuple]] = []
+
+    def grow(pts: np.ndarray, via: tuple, used: frozenset) -> None:
+        if len(done) >= 4 * _MAX_CHAINS:
+            return
+        if _length(pts) >= reach_m or len(pts) < 2:
+            done.append((pts, via))
+            return
+        end, h_end = pts[-1], _direction(pts[-2], pts[-1])
+        nxt = []
+        for lane, lp in heads:
+            if lane.id in used or np.hypot(*(lp[0] - end)) > _JOIN_M:
+                continue
+            if abs(float(wrap_angle(_direction(lp[0], lp[1]) - h_end))) > math.radians(_JOIN_DEG):
+                continue
+            nxt.append((lane, lp))
+        if not nxt:
+            done.append((pts, via))
+            return
+        for lane, lp in nxt:
+            grow(np.vstack([pts, lp[1:]]), (*via, lane), used | {lane.id})
+
+    grow(np.asarray(ahead, dtype=float), (), frozenset({lane_id}))
+
+    def bend(item):
+        d = np.diff(item[0], axis=0)
+        d = d[np.linalg.norm(d, axis=1) > 1e-6]
+        a = np.arctan2(d[:, 1], d[:, 0]) if len(d) else np.zeros(1)
+        return float(np.sum(np.abs(wrap_angle(np.diff(a))))) if len(a) > 1 else 0.0
+
+    done.sort(key=bend)
+    return done[:_MAX_CHAINS]
+
+
+def _fork_route(pts: np.ndarray, via: tuple, ext_m: float) -> Route:
+    """A continuation other than the straightest one, named by where it turns."""
+    d = np.diff(pts, axis=0)
+    d = d[np.linalg.norm(d, axis=1) > 1e-6]
+    turn = float(wrap_angle(math.atan2(d[-1, 1], d[-1, 0]) - math.atan2(d[0, 1], d[0, 0])))
+    side = 1 if turn > 0 else -1  # a fork is never "straight on": that is the main route
+    lane = via[-1] if via else None
+    word = "left" if side > 0 else "right"
+    if abs(turn) < math.radians(12):
+        word = f"keep {word}"  # a fork of near-parallel lanes, not a turn
+    lid = getattr(lane, "id", "?")
+    hw = float(getattr(lane, "width_m", 3.5)) / 2
+    verb = "" if word.startswith("keep") else "turn "
+    return Route(f"{verb}{word} into lane {lid}", _extend(pts, ext_m), side, hw)
 
 
 def _branch(main: LineString, other: LineString, p: Point, reach_m: float, ext_m: float, lane):
@@ -267,6 +391,9 @@ class Candidates:
     slop: np.ndarray  # believed-limit factor (1 = the true limits)
     prior: np.ndarray  # prior weight of each candidate (unnormalised)
     controls: np.ndarray | None = None  # (M, H, 2) open-loop controls for "imitate", else None
+    # Re-estimated start speed offset [m/s], reached at once (recorded targets: the estimated
+    # speed is uncertain by its sigma); None = 0 for every candidate.
+    dv0_mps: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.family)
@@ -294,7 +421,10 @@ class Candidates:
             "slop",
             "prior",
         )
-        return Candidates(**{n: cat(n) for n in names}, controls=ctrl)
+        dv0 = np.concatenate(
+            [c.dv0_mps if c.dv0_mps is not None else np.zeros(len(c)) for c in parts]
+        )
+        return Candidates(**{n: cat(n) for n in names}, controls=ctrl, dv0_mps=dv0)
 
 
 def right_setup(ctx: SceneContext) -> bool:
@@ -390,7 +520,8 @@ def simulate(
     prog = smoothstep(
         (tf[None] - cand.t_on[:, None]) / np.maximum(cand.ramp[:, None], 1e-3)
     )  # (M, H+1)
-    v_ref = np.clip(v0 + cand.dv_mps[:, None] * prog, 0.0, None)
+    v_start = v0 + (cand.dv0_mps if cand.dv0_mps is not None else 0.0)
+    v_ref = np.clip(np.reshape(v_start, (-1, 1)) + cand.dv_mps[:, None] * prog, 0.0, None)
     off_ref = off0[:, None] + (cand.offset_m - off0)[:, None] * prog
     # Open-loop alterations: heading rate spread over the ramp (curvature from it below).
     dprog = np.diff(prog, axis=1)  # (M, H)
@@ -500,7 +631,8 @@ def sample_prior(
     names = [n for n in w if w[n] > 0]
     p = np.array([w[n] for n in names]) ** (1.0 / temperature)
     fam = np.array([F[n] for n in names])[rng.choice(len(names), size=m, p=p / p.sum())]
-    v0, vmax = float(ctx.start[3]), limits.max_speed_mps
+    v0 = float(ctx.start[3])
+    vmax = ctx.speed_scale_mps or limits.max_speed_mps
     hw = ctx.routes[0].lane_half_width_m
     # Room to shift inside the lane; in open water a few boat lengths / a lane width.
     room = hw - footprint_width_m / 2 if math.isfinite(hw) else (8.0 if ctx.marine else 3.5)
@@ -535,7 +667,7 @@ def sample_prior(
         sel = fam == F[name]
         arr[sel] = values(int(sel.sum()))
 
-    put("slow", dv, lambda n: -v0 * rng.uniform(0.2, 0.7, n))
+    put("slow", dv, lambda n: -min(v0, vmax) * rng.uniform(0.2, 0.7, n))
     put("stop", dv, lambda n: -v0 * rng.uniform(0.85, 1.0, n))
     put("speed_up", dv, lambda n: vmax * rng.uniform(0.1, 0.6, n))
     put("shift_starboard", offset, lambda n: -room * rng.uniform(0.3, 1.0, n))
@@ -557,7 +689,16 @@ def sample_prior(
     # little too long for the time, the commonest slip of a generator that sketches in pixels.
     ramp = ramp / slop**2
     dv = dv + np.where(sloppy, rng.uniform(0.0, 0.25, m) * v0 * (slop - 1.0), 0.0)
-    return Candidates(fam, route, offset, dv, turn, t_on, ramp, lookahead, slop, np.ones(m))
+    # A speed estimated from two noisy fixes is uncertain by speed_sigma (recorded targets; 0
+    # elsewhere): each candidate re-estimates it, N(0, sigma) clipped at 2 sigma, drawn last so
+    # that the draws above are the same as without it.
+    dv0 = None
+    if ctx.speed_sigma_mps > 0:
+        sig = ctx.speed_sigma_mps
+        dv0 = np.clip(rng.normal(0.0, sig, m), -2 * sig, 2 * sig)
+    return Candidates(
+        fam, route, offset, dv, turn, t_on, ramp, lookahead, slop, np.ones(m), dv0_mps=dv0
+    )
 
 
 def nominal(ctx: SceneContext, family: str) -> Candidates:

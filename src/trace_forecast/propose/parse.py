@@ -7,6 +7,7 @@ Waypoints are map metres, either ``horizon_steps + 1`` points from the node's la
 points are taken as evenly spaced in time over the horizon (this keeps the model's speed profile,
 which arc-length resampling would flatten). Unusable waypoint sets are dropped and counted:
 
+* ``parse.empty``: the answer is empty, blank or ``null`` (the backends count it as a failed call);
 * ``parse.malformed``: no JSON, or a trajectory that is not a list of numeric pairs (or < 2 points);
 * ``parse.truncated``: the JSON ends early (complete trajectories before the cut are kept);
 * ``parse.nonfinite``: NaN, infinity or null in a waypoint;
@@ -30,6 +31,15 @@ from ..sim.kinematics import derive_states
 from .realise import realise
 
 _FENCE = re.compile(r"```(?:json|JSON)?\s*\n?(.*?)```", re.DOTALL)
+
+# Bounds that keep parsing linear on hostile text (a server answering 10 MB of brackets took
+# hours: every failed json decode counts the newlines before its position). An answer is cut at
+# MAX_ANSWER_CHARS (~60x what the largest output cap, 16384 tokens, can hold); per source at
+# most MAX_DECODE_TRIES JSON starts are tried (prose before an answer has a handful), and at most
+# MAX_FENCES fenced blocks are looked at.
+MAX_ANSWER_CHARS = 1_000_000
+MAX_DECODE_TRIES = 256
+MAX_FENCES = 16
 
 
 class _Trajectory(BaseModel):
@@ -103,16 +113,19 @@ def _count(d: dict[str, int], code: str, n: int = 1) -> None:
 def _decode_candidates(text: str) -> tuple[Any | None, bool]:
     """The first answer-like JSON value in ``text``, and whether the text looks truncated."""
     dec = json.JSONDecoder()
-    sources = [m.group(1) for m in _FENCE.finditer(text)]
+    sources = [m.group(1) for _, m in zip(range(MAX_FENCES), _FENCE.finditer(text), strict=False)]
     if text.count("```") % 2 == 1:  # an unclosed fence: the answer was cut off inside it
         sources.append(text[text.rfind("```") + 3 :].removeprefix("json"))
     sources.append(text)
     truncated = False
     for src in sources:
         end = len(src.rstrip()) - 1
-        for m in re.finditer(r"[\{\[]", src):
+        starts = re.finditer(r"[\{\[]", src)
+        for _, m in zip(range(MAX_DECODE_TRIES), starts, strict=False):
             try:
                 obj, _ = dec.raw_decode(src, m.start())
+            except RecursionError:  # nested deeper than Python's stack: not an answer
+                continue
             except json.JSONDecodeError as e:
                 if e.pos >= end or e.msg.startswith("Unterminated string"):
                     # Cut off: every later bracket is inside this unfinished value.
@@ -129,13 +142,16 @@ def _decode_candidates(text: str) -> tuple[Any | None, bool]:
 def _salvage(text: str) -> list[dict[str, Any]]:
     """Complete ``{"waypoints": ...}`` objects in a truncated answer (those before the cut)."""
     dec = json.JSONDecoder()
-    out, end = [], 0
+    out, end, failures = [], 0, 0
     for m in re.finditer(r"\{", text):
         if m.start() < end:
             continue  # inside an object already taken
         try:
             obj, stop = dec.raw_decode(text, m.start())
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
+            failures += 1
+            if failures > MAX_DECODE_TRIES:
+                break
             continue
         if isinstance(obj, dict) and "waypoints" in obj:
             out.append(obj)
@@ -194,6 +210,10 @@ def parse_answer(
     dropped: dict[str, int] = {}
     empty = np.zeros((0, horizon_steps + 1, 4))
     text = text if isinstance(text, str) else ""
+    text = text[:MAX_ANSWER_CHARS]
+    if not text.strip() or text.strip() == "null":
+        _count(dropped, "parse.empty")
+        return ParsedAnswer(empty, "", [], dropped)
     obj, truncated = _decode_candidates(text)
     if obj is None:
         items = _salvage(text) if truncated else []

@@ -35,6 +35,27 @@ def registered() -> list[str]:
     return sorted(_ENTRY_POINTS)
 
 
+TIMEOUT_ENV = "TRACE_FORECAST_VLM_TIMEOUT_S"
+RETRIES_ENV = "TRACE_FORECAST_VLM_RETRIES"
+
+
+def call_limits(timeout_s: float | None, max_retries: int | None) -> tuple[float, int]:
+    """The per-attempt timeout [s] and retry count: given, else from the environment (``run`` and
+    ``bench`` reach their worker processes that way), else the defaults; validated either way
+    (InputError naming the option or variable)."""
+    from .retry import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, check_retries, check_timeout_s
+
+    if timeout_s is None and os.environ.get(TIMEOUT_ENV, "").strip():
+        t = check_timeout_s(os.environ[TIMEOUT_ENV], f"${TIMEOUT_ENV}")
+    else:
+        t = check_timeout_s(DEFAULT_TIMEOUT_S if timeout_s is None else timeout_s)
+    if max_retries is None and os.environ.get(RETRIES_ENV, "").strip():
+        r = check_retries(os.environ[RETRIES_ENV], f"${RETRIES_ENV}")
+    else:
+        r = check_retries(DEFAULT_RETRIES if max_retries is None else max_retries)
+    return t, r
+
+
 def _load(entry_point: str) -> Callable[..., Any]:
     module, _, attr = entry_point.partition(":")
     return getattr(importlib.import_module(module), attr)
@@ -49,8 +70,8 @@ def make_proposer(
     transcript: Any = None,
     replay: str | os.PathLike[str] | None = None,
     budget: Any = None,
-    timeout_s: float = 60,
-    max_retries: int = 4,
+    timeout_s: float | None = None,
+    max_retries: int | None = None,
     max_concurrency: int = 4,
     client: Any = None,
     seed: int = 0,
@@ -70,12 +91,16 @@ def make_proposer(
         replay: a transcript to play back instead of calling the model (same as
             ``replay:FILE``; then ``spec`` only names what was recorded).
         budget: a shared :class:`~trace_forecast.propose.budget.RunBudget` or a dict of caps.
-        timeout_s, max_retries, max_concurrency, client, seed: see
-            :class:`~trace_forecast.propose.vlm.VLMProposer`.
+        timeout_s: per-attempt timeout [s] (default ``$TRACE_FORECAST_VLM_TIMEOUT_S``, else 60);
+            finite and > 0.
+        max_retries: retries of a failed attempt, 0..10 (default ``$TRACE_FORECAST_VLM_RETRIES``,
+            else 3); a timeout is retried at most once (docs/vlm.md).
+        max_concurrency, client, seed: see :class:`~trace_forecast.propose.vlm.VLMProposer`.
         backend_kwargs: passed on (e.g. ``temperature``, ``max_output_tokens``, ``image``).
     """
     from .budget import RunBudget
 
+    timeout_s, max_retries = call_limits(timeout_s, max_retries)
     budget = RunBudget.coerce(budget)
     # Let CLI users cache and record without new flags (see docs/vlm.md).
     cache_dir = cache_dir or os.environ.get("TRACE_FORECAST_VLM_CACHE") or None

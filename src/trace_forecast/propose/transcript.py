@@ -2,7 +2,9 @@
 
 A line holds the time, proposer, model, base URL (credentials stripped), prompt name and version,
 the messages' text, the image's SHA-256, the response text, usage, latency and whether the cache
-answered. It never holds an API key or any header: keys live only in the SDK client.
+answered. It never holds an API key or any header: keys live only in the SDK client, and every
+record is passed through :func:`~trace_forecast.propose.redact.redact_obj` as it is written (a
+server may echo the key in an answer or an error).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from .cache import request_key
 from .context import prompt_fields
 from .parse import parse_for_request
 from .prompts import load_prompt
+from .redact import redact, redact_obj
 
 TRANSCRIPT_FORMAT = 1
 _PATH_LOCKS: dict[str, threading.Lock] = {}  # one lock per file, shared by every Transcript on it
@@ -43,7 +46,8 @@ class Transcript:
             self._lock = _PATH_LOCKS.setdefault(str(self.path.resolve()), threading.Lock())
 
     def write(self, record: dict[str, Any]) -> None:
-        line = json.dumps({"format": TRANSCRIPT_FORMAT, "time": time.time(), **record}) + "\n"
+        rec = redact_obj({"format": TRANSCRIPT_FORMAT, "time": time.time(), **record})
+        line = json.dumps(rec) + "\n"
         data = line.encode("utf-8")
         # One O_APPEND write under an exclusive lock: bench workers in other processes append
         # to the same file, and a buffered write could split a long line.
@@ -141,5 +145,5 @@ class ReplayProposer:
         if self.budget is not None:
             self.budget.reserve(usage.tokens)
             self.budget.commit(usage.tokens, usage)
-        parsed = parse_for_request(rec["response_text"], request)
+        parsed = parse_for_request(redact(rec["response_text"]), request)
         return Proposal(parsed.trajectories, parsed.rationale, usage, self.name, parsed.dropped)

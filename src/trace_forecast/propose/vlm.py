@@ -7,12 +7,18 @@ the concurrency limit, transcripts, parsing) is here, so all backends behave the
 Failure policy (``Proposer.propose`` must not crash a run on a bad answer):
 
 * a bad *answer* never raises: unusable trajectories are dropped and counted (see ``parse``);
-* a *transient* failure (timeout, connection, 429, 5xx) that outlasts the retries gives an empty
-  proposal with ``dropped["backend.<kind>"] = k``, unless ``max_consecutive_failures`` calls in a row
-  failed: then the endpoint is taken to be down and BackendError is raised;
+* a *failed call* gives an empty proposal with ``dropped["backend.<kind>"] = k`` and sets
+  :attr:`VLMProposer.last_failure` (what failed, where, how to fix it): a transient failure
+  (timeout, connection, 429, 5xx) that outlasts the retries, an answer that is not an API
+  response (``backend.invalid``), or an empty / null / blank answer (``parse.empty``). After
+  ``max_consecutive_failures`` failed calls in a row the endpoint is taken to be down and
+  :class:`~trace_forecast.errors.GeneratorFailed` is raised (exit code 4);
 * a *configuration* failure (401, 403, 404, 400 that is not about the schema) raises BackendError
   at once, with the server's message: retrying cannot fix a wrong key, model or URL;
 * a spent budget raises BudgetExceeded before the call (the strategy stops cleanly).
+
+Every text that came from the server or the SDK is passed through
+:func:`~trace_forecast.propose.redact.redact` before it is cached, recorded, logged or raised.
 """
 
 from __future__ import annotations
@@ -30,16 +36,21 @@ from typing import Any
 import numpy as np
 
 from ..core import Proposal, ProposalRequest, Usage
-from ..errors import BackendError, TraceError
+from ..errors import BackendError, GeneratorFailed, TraceError
 from .budget import RunBudget, cost_usd, estimate_tokens
 from .cache import CachedAnswer, ResponseCache, cache_key, public_url, request_key, sha256_hex
 from .image import cached_request_png
-from .parse import ANSWER_SCHEMA, parse_for_request
+from .parse import ANSWER_SCHEMA, MAX_ANSWER_CHARS, parse_for_request
+from .redact import redact, register_key_env
 from .retry import (
+    DEFAULT_RETRIES,
+    DEFAULT_TIMEOUT_S,
     RETRYABLE_STATUS,
     RetryDecision,
     RetryPolicy,
     call_with_retries,
+    check_retries,
+    check_timeout_s,
     parse_retry_after,
 )
 from .transcript import Transcript, render_messages
@@ -67,6 +78,26 @@ def output_cap(k: int, n_waypoints: int) -> int:
     return int(min(16384, max(2048, need)))
 
 
+class OversizeAnswer(ValueError):
+    """An answer longer than any output cap allows: the server ignores ``max_tokens`` or is not a
+    model at all (a ValueError, so it is classified ``invalid``: a failed call, not retried)."""
+
+
+@dataclass(frozen=True)
+class CallFailure:
+    """Why one model call gave nothing (for messages and failure counts; no secrets in it).
+
+    Attributes:
+        code: the drop code (``backend.timeout``, ``backend.connection``, ``backend.status``,
+            ``backend.invalid``, ``parse.empty``).
+        message: one line: the backend, the endpoint (without credentials), what failed on how
+            many attempts, and the fix.
+    """
+
+    code: str
+    message: str
+
+
 @dataclass(frozen=True)
 class RawAnswer:
     """One model reply: its text and the tokens the server reported."""
@@ -87,8 +118,9 @@ class VLMProposer(ABC):
         cache_dir: directory of the response cache (``None``: no cache).
         transcript: a :class:`Transcript` or a path to append JSONL records to.
         budget: a shared :class:`RunBudget` (or a dict of its caps).
-        timeout_s: per-attempt timeout [s].
-        max_retries: retries after the first attempt on transient failures.
+        timeout_s: per-attempt timeout [s] (finite, > 0).
+        max_retries: retries after the first attempt on transient failures (0..10); a timeout
+            is retried at most once (``propose.retry``).
         max_concurrency: at most this many requests in flight from this proposer.
         client: an SDK client to use instead of creating one (tests, custom transports).
         seed: added to ``request.seed`` and sent to servers that honour it.
@@ -111,8 +143,8 @@ class VLMProposer(ABC):
         cache_dir: str | os.PathLike[str] | None = None,
         transcript: Transcript | str | os.PathLike[str] | None = None,
         budget: RunBudget | dict | None = None,
-        timeout_s: float = 60.0,
-        max_retries: int = 4,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        max_retries: int = DEFAULT_RETRIES,
         max_concurrency: int = 4,
         client: Any = None,
         seed: int = 0,
@@ -126,11 +158,14 @@ class VLMProposer(ABC):
         self.name = f"{self.provider}:{model}"
         self.base_url = base_url
         self.api_key_env = api_key_env or self.default_key_env
+        register_key_env(self.api_key_env)  # its value is redacted from everything written
         self.cache = ResponseCache(cache_dir) if cache_dir is not None else None
         self.transcript = Transcript.coerce(transcript)
         self.budget = RunBudget.coerce(budget)
-        self.timeout_s = float(timeout_s)
-        self.retry = RetryPolicy(max_retries=max_retries, base_delay_s=retry_base_delay_s)
+        self.timeout_s = check_timeout_s(timeout_s)
+        self.retry = RetryPolicy(
+            max_retries=check_retries(max_retries), base_delay_s=retry_base_delay_s
+        )
         self.seed = int(seed)
         self.temperature = None if temperature is None else float(temperature)
         self.max_output_tokens = None if max_output_tokens is None else int(max_output_tokens)
@@ -143,6 +178,7 @@ class VLMProposer(ABC):
         self._use_schema = True  # set False once the server rejects structured output
         self._consecutive_failures = 0
         self._rng = random.Random(self.seed)
+        self.last_failure: CallFailure | None = None  # the latest failed call, if any
 
     # --- what a backend provides ------------------------------------------------------------
     @abstractmethod
@@ -158,6 +194,15 @@ class VLMProposer(ABC):
 
     def _connection_types(self) -> tuple[type[BaseException], ...]:
         return (ConnectionError,)
+
+    def _invalid_types(self) -> tuple[type[BaseException], ...]:
+        """Exceptions meaning "the server's bytes are not an API response" (HTML, garbage)."""
+        return (ValueError,)  # json.JSONDecodeError is a ValueError
+
+    @property
+    def endpoint(self) -> str:
+        """Where calls go, without credentials (for messages)."""
+        return redact(public_url(self.base_url) or f"the hosted {self.provider} API")
 
     # --- shared machinery ---------------------------------------------------------------------
     @property
@@ -186,6 +231,8 @@ class VLMProposer(ABC):
     def _classify(self, e: BaseException) -> RetryDecision:
         if isinstance(e, TraceError):  # no key, missing SDK: retrying cannot help
             return RetryDecision(False, None, "config")
+        if isinstance(e, self._invalid_types()):  # before status: a 200 can carry garbage
+            return RetryDecision(False, None, "invalid")
         status = getattr(e, "status_code", None)
         if isinstance(status, int):
             headers = getattr(getattr(e, "response", None), "headers", None)
@@ -199,6 +246,15 @@ class VLMProposer(ABC):
         return RetryDecision(False, None, "error")
 
     def _attempt(self, call: Call) -> RawAnswer:
+        raw = self._attempt_once(call)
+        if len(raw.text) > MAX_ANSWER_CHARS:
+            raise OversizeAnswer(
+                f"an answer of {len(raw.text):,} characters, more than any output cap allows "
+                f"({MAX_ANSWER_CHARS:,}); the server does not honour the output token limit"
+            )
+        return raw
+
+    def _attempt_once(self, call: Call) -> RawAnswer:
         if self._use_schema:
             try:
                 return self._complete(call, True)
@@ -258,9 +314,12 @@ class VLMProposer(ABC):
         t_start = time.perf_counter()
         hit = self.cache.get(key) if self.cache is not None else None
         if hit is not None:
-            raw, cache_hit = RawAnswer(hit.text, hit.input_tokens, hit.output_tokens), True
+            # Redacted again: a cache written by an older version may hold a key.
+            raw = RawAnswer(redact(hit.text), hit.input_tokens, hit.output_tokens)
+            cache_hit = True
         else:
             cache_hit = False
+            attempts = [1]
             try:
                 with self._slots:
                     raw = call_with_retries(
@@ -268,12 +327,15 @@ class VLMProposer(ABC):
                         self._classify,
                         self.retry,
                         rng=self._rng,
+                        on_retry=lambda *_: attempts.append(1),
                     )
             except Exception as e:
                 latency = time.perf_counter() - t_start
                 if self.budget is not None:  # an attempted call counts, though no tokens came back
                     self.budget.commit(reserved, Usage(calls=1, latency_s=latency))
-                return self._failed(e, request, record, latency)
+                return self._failed(e, request, record, latency, len(attempts))
+            # The one place a server's answer enters: nothing after this sees a key it echoed.
+            raw = RawAnswer(redact(raw.text), raw.input_tokens, raw.output_tokens)
         latency = time.perf_counter() - t_start
         usage = Usage(
             calls=1,
@@ -287,14 +349,13 @@ class VLMProposer(ABC):
         )
         if self.budget is not None:
             self.budget.commit(reserved, usage)
-        if self.cache is not None and not cache_hit:
+        empty = not raw.text.strip() or raw.text.strip() == "null"
+        if self.cache is not None and not cache_hit and not empty:
             self.cache.put(
                 key,
                 CachedAnswer(raw.text, raw.input_tokens, raw.output_tokens),
                 {"model": self.model, "prompt": f"{pname}@{pversion}"},
             )
-        with self._state_lock:
-            self._consecutive_failures = 0
         self._record(
             **record,
             response_text=raw.text,
@@ -304,48 +365,94 @@ class VLMProposer(ABC):
             structured_output=self._use_schema,
         )
         parsed = parse_for_request(raw.text, request)
+        if "parse.empty" in parsed.dropped:
+            what = "answered with an empty (or null, or blank) text"
+            fix = "check that the model is loaded and accepts images (or pass image=False)"
+            self._count_failure(CallFailure("parse.empty", self._message(what, fix)))
+        else:
+            with self._state_lock:
+                self._consecutive_failures = 0
         return Proposal(parsed.trajectories, parsed.rationale, usage, self.name, parsed.dropped)
 
+    def _message(self, what: str, fix: str) -> str:
+        return redact(f"{self.name} at {self.endpoint}: {what}; {fix}")
+
+    def _describe(self, d: RetryDecision, e: BaseException, attempts: int) -> tuple[str, str]:
+        """(what failed, how to fix it) of a failed call, for the one-line message."""
+        msg = _error_text(e)
+        tries = f"{attempts} attempt{'s' if attempts != 1 else ''}"
+        if d.kind == "timeout":
+            worst = self.retry.worst_case_s(self.timeout_s)
+            return (
+                f"timeout: no answer within {self.timeout_s:g} s on {tries} (a hanging server "
+                f"costs up to {worst:g} s per call: timeout x {self.retry.retries_for('timeout') + 1}"
+                " attempts + backoff)",
+                f"raise --timeout-s (now {self.timeout_s:g}) if the model is slow, or check that "
+                "the server is up",
+            )
+        if d.kind == "connection":
+            return (
+                f"connection failed or reset on {tries} ({msg})",
+                "check that the server is running and that --base-url is its API root",
+            )
+        if d.kind.startswith("status.") and d.retry:
+            return (
+                f"HTTP {d.kind.removeprefix('status.')} on {tries} ({msg})",
+                "the server is failing or overloaded: retry later, or raise --retries "
+                f"(now {self.retry.max_retries})",
+            )
+        if d.kind in ("status.401", "status.403"):
+            return f"HTTP {d.kind[7:]}, the key was refused ({msg})", (
+                f"check the key in the environment variable {self.api_key_env}"
+            )
+        if d.kind.startswith("status."):
+            return f"HTTP {d.kind[7:]} ({msg})", (
+                "check the model name and --base-url; a text-only model needs image=False"
+            )
+        if d.kind == "invalid":
+            return (
+                f"the answer is not a {self.provider} API response ({msg})",
+                "check that --base-url is the API root (e.g. http://localhost:8000/v1) of an "
+                f"{'OpenAI-compatible' if self.provider == 'openai' else self.provider} server",
+            )
+        return f"{d.kind}: {msg}", (
+            "check the model name, the base URL and the API key variable "
+            f"{self.api_key_env}; a text-only model needs image=False"
+        )
+
+    def _count_failure(self, failure: CallFailure, cause: BaseException | None = None) -> None:
+        """Record a failed call; raise GeneratorFailed once too many failed in a row."""
+        with self._state_lock:
+            self.last_failure = failure
+            self._consecutive_failures += 1
+            n = self._consecutive_failures
+        if n >= self.max_consecutive_failures:
+            raise GeneratorFailed(
+                f"{n} calls in a row failed, the generator looks down. Last: {failure.message}"
+            ) from cause
+        log.info("%s; empty proposal", failure.message)
+
     def _failed(
-        self, e: Exception, request: ProposalRequest, record: dict, latency: float
+        self, e: Exception, request: ProposalRequest, record: dict, latency: float, attempts: int
     ) -> Proposal:
         d = self._classify(e)
-        msg = _error_text(e)
         self._record(
             **record,
             response_text=None,
-            error=f"{d.kind}: {msg}",
+            error=f"{d.kind}: {_error_text(e)}",
+            attempts=attempts,
             latency_s=latency,
             cache_hit=False,
         )
         if isinstance(e, TraceError):  # our own (no key, missing SDK): already says how to fix it
             raise e
-        if not d.retry:
-            raise BackendError(
-                f"{self.name} at {public_url(self.base_url) or 'the hosted API'}: {d.kind}: {msg}. "
-                "Check the model name, the base URL and the API key variable "
-                f"{self.api_key_env}; a text-only model needs image=False"
-            ) from e
-        with self._state_lock:
-            self._consecutive_failures += 1
-            down = self._consecutive_failures >= self.max_consecutive_failures
-        if down:
-            raise BackendError(
-                f"{self.name}: {self._consecutive_failures} calls in a row failed after "
-                f"{self.retry.max_retries} retries each (last: {d.kind}: {msg}); is the server up "
-                f"at {public_url(self.base_url) or 'the hosted API'}? Raise timeout_s if it is slow"
-            ) from e
-        log.warning(
-            "%s: call failed after retries (%s: %s); empty proposal", self.name, d.kind, msg
-        )
+        what, fix = self._describe(d, e, attempts)
+        if not d.retry and d.kind != "invalid":
+            raise BackendError(self._message(what, fix)) from e
+        code = f"backend.{d.kind.split('.')[0]}"
+        self._count_failure(CallFailure(code, self._message(what, fix)), e)
         empty = np.zeros((0, request.horizon_steps + 1, 4))
-        return Proposal(
-            empty,
-            "",
-            Usage(calls=1, latency_s=latency),
-            self.name,
-            {f"backend.{d.kind.split('.')[0]}": request.k},
-        )
+        return Proposal(empty, "", Usage(calls=1, latency_s=latency), self.name, {code: request.k})
 
 
 def _usage_json(u: Usage) -> dict[str, Any]:
@@ -359,10 +466,12 @@ def _usage_json(u: Usage) -> dict[str, Any]:
 
 
 def _error_text(e: BaseException) -> str:
-    """The server's message, short; never request headers (they carry the key)."""
+    """The server's message, short, on one line, redacted; never request headers."""
     body = getattr(e, "body", None)
+    text = f"{type(e).__name__}: {e}"
     if isinstance(body, dict):
         err = body.get("error", body)
         if isinstance(err, dict) and "message" in err:
-            return str(err["message"])[:300]
-    return f"{type(e).__name__}: {str(e)[:300]}"
+            text = str(err["message"])
+    # Redact before cutting: a cut could split a key and leave a recognisable half of it.
+    return redact(" ".join(redact(text).split()))[:300]

@@ -8,6 +8,20 @@ from .base import Strategy
 
 METHODS: tuple[str, ...] = ("cot", "giot", "tot", "trace", "cv", "ctrv", "uniform")
 GENERATOR_METHODS = frozenset({"cot", "giot", "tot", "trace", "trace-nocritic"})
+# Every name make_strategy accepts: the methods of a bench plus the explicit TRACE ablation.
+ALL_METHODS: tuple[str, ...] = (*METHODS, "trace-nocritic")
+
+
+def check_method(name: str, where: str = "--method") -> str:
+    """``name`` if it is a strategy name, else :class:`~trace_forecast.errors.InputError` naming
+    the valid ones (cheap: call it before any computation)."""
+    if name not in ALL_METHODS:
+        from ..errors import InputError
+
+        raise InputError(
+            f"{where}: unknown method {name!r}; choose one of {', '.join(ALL_METHODS)}"
+        )
+    return name
 
 
 def make_strategy(
@@ -49,8 +63,5 @@ def make_strategy(
         "ctrv": CTRV,
         "uniform": UniformSampler,
     }
-    if name not in table:
-        raise ValueError(
-            f"unknown method {name!r}; choose one of {', '.join(METHODS)}, trace-nocritic"
-        )
+    check_method(name, "method")
     return table[name](world, proposer, **kw)

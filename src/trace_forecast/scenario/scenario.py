@@ -15,6 +15,7 @@ from shapely.geometry import Polygon
 from shapely.ops import unary_union
 
 from ..errors import ScenarioError
+from .recording import Recording
 from .schema import (
     CircleSpec,
     LaneSpec,
@@ -143,6 +144,11 @@ class Scenario:
     spec: ScenarioSpec
     source: str = ""
     _extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    # Imported recorded traffic (CommonRoad files, docs/real-traffic.md); None for built-in tasks.
+    recording: Recording | None = field(default=None, compare=False, repr=False)
+    target_id: int | None = None  # the recorded vehicle that is the target
+    # The observer when it is not the spec's constant-speed plan (a recorded vehicle or ego).
+    observer_path: Any = field(default=None, compare=False, repr=False)
 
     # --- identity -------------------------------------------------------------------------
     @property
@@ -179,6 +185,8 @@ class Scenario:
 
     @cached_property
     def observer(self) -> ObserverPath:
+        if self.observer_path is not None:
+            return self.observer_path
         p = self.spec.observer.plan
         return ObserverPath(np.asarray(p.waypoints, dtype=float), p.speed_mps)
 
@@ -231,6 +239,8 @@ class Scenario:
         """The rules that apply, as plain text (for prompts and the critic)."""
         lines = []
         for r in self.spec.rules:
+            if not r.enabled:  # switched off (schema.RuleSpec.enabled): not a rule that applies
+                continue
             params = ", ".join(f"{k}={v:g}" for k, v in r.params.items())
             lines.append(f"- {r.id}: {r.text}" + (f" ({params})" if params else ""))
         return "\n".join(lines)
@@ -255,19 +265,30 @@ def _load_geojson_layers(path: str, source: str) -> dict[str, list[Polygon]]:
     if not p.is_absolute() and source and Path(source).exists():
         p = Path(source).parent / p
     try:
-        data = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        data = json.loads(p.read_bytes().decode("utf-8"))
+    except (OSError, ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError
         raise ScenarioError(source, "map.geojson", f"cannot read GeoJSON file {p}: {e}") from e
+    feats = data.get("features") if isinstance(data, dict) else None
+    if not isinstance(feats, list) or not all(isinstance(f, dict) for f in feats):
+        raise ScenarioError(
+            source, "map.geojson", f"{p} must be a GeoJSON FeatureCollection (a list of features)"
+        )
     layers: dict[str, list[Polygon]] = {}
-    for i, feat in enumerate(data.get("features", [])):
-        layer = (feat.get("properties") or {}).get("layer")
+    for i, feat in enumerate(feats):
+        props = feat.get("properties")
+        layer = props.get("layer") if isinstance(props, dict) else None
         if layer not in ("navigable", "obstacles", "restricted"):
             raise ScenarioError(
                 source,
                 f"map.geojson.features[{i}].properties.layer",
                 f"must be one of navigable, obstacles, restricted (got {layer!r})",
             )
-        geom = shapely.geometry.shape(feat["geometry"])
+        try:
+            geom = shapely.geometry.shape(feat["geometry"])
+        except Exception as e:  # shapely raises many types on malformed GeoJSON
+            raise ScenarioError(
+                source, f"map.geojson.features[{i}].geometry", f"not a GeoJSON geometry: {e}"
+            ) from e
         parts = list(geom.geoms) if hasattr(geom, "geoms") else [geom]
         for g in parts:
             if not isinstance(g, Polygon) or not g.is_valid:
@@ -276,3 +297,43 @@ def _load_geojson_layers(path: str, source: str) -> dict[str, list[Polygon]]:
                 )
             layers.setdefault(layer, []).append(g)
     return layers
+
+
+def check_start(sc: Scenario) -> None:
+    """Refuse a scenario whose target cannot start where it is placed: its footprint at the initial
+    state, and at the 8 corners of the ``initial_jitter`` box (x, y, heading), must lie inside the
+    navigable region and clear of every obstacle and restricted zone (otherwise Γ* is empty and
+    every method scores nan). Raises :class:`ScenarioError` naming the layer and the shape."""
+    t = sc.spec.target
+    ini, jit = t.initial, t.initial_jitter
+    base = np.array([ini.x, ini.y, math.radians(ini.heading_deg)])
+    half = np.zeros(3) if jit is None else np.array([jit.x, jit.y, math.radians(jit.heading_deg)])
+    signs = np.array([[sx, sy, sh] for sx in (0, -1, 1) for sy in (0, -1, 1) for sh in (0, -1, 1)])
+    signs = signs[(signs == 0).all(axis=1) | (signs != 0).all(axis=1)]  # nominal + 8 corners
+    states = base + signs * half
+    length, width = sc.footprint
+    where = sc.source or sc.id
+    nav = sc.navigable.buffer(1e-6)  # the world model's contact margin is 1e-6 m
+    for k, st in enumerate(states):
+        fp = Polygon(footprint_corners(st, length, width))
+        what = (
+            "initial state"
+            if k == 0
+            else f"initial state jittered to x = {st[0]:g} m, y = {st[1]:g} m, heading ="
+            f" {math.degrees(st[2]):g} deg"
+        )
+        fix = "move target.initial" if k == 0 else "move target.initial or shrink initial_jitter"
+        if not nav.covers(fp):
+            raise ScenarioError(
+                where,
+                "target.initial",
+                f"the target's footprint at its {what} is not inside map.navigable; {fix}",
+            )
+        for layer in ("obstacles", "restricted"):
+            for i, poly in enumerate(getattr(sc, layer)):
+                if fp.intersects(poly):
+                    raise ScenarioError(
+                        where,
+                        "target.initial",
+                        f"the target's footprint at its {what} touches map.{layer}[{i}]; {fix}",
+                    )

@@ -136,8 +136,14 @@ def make_episode(scenario: Any, seed: int, *, behaviour: str | None = None) -> E
             are unchanged, so ``behaviour=`` only swaps the policy.
 
     Returns:
-        An :class:`Episode` long enough for the last update plus ``horizon_s``.
+        An :class:`Episode` long enough for the last update plus ``horizon_s``. For a scenario
+        with a recording (an imported CommonRoad file) no simulator runs: the target is the
+        recorded vehicle ``scenario.target_id`` (:mod:`.recorded`; ``behaviour`` is ignored).
     """
+    if getattr(scenario, "recording", None) is not None:
+        from .recorded import make_recorded_episode
+
+        return make_recorded_episode(scenario, seed)
     rng = _rng(scenario, seed)
     spec = scenario.spec
     behaviours = spec.target.behaviours

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from ..scenario.schema import BehaviourSpec
+from ..scenario.schema import BehaviourSpec, PolicyParamsSpec
 from .kinematics import arc_step, wrap_angle
 
 # Controller gains per domain: the time constants scale with how fast the agent moves and turns.
@@ -37,19 +37,7 @@ _GAINS = {
     "marine": {"heading_tau_s": 4.0, "lookahead_s": 7.0, "lookahead_min_m": 6.0},
     "road": {"heading_tau_s": 0.8, "lookahead_s": 1.0, "lookahead_min_m": 6.0},
 }
-_PARAM_KEYS = {
-    "mode",
-    "heading",
-    "lateral",
-    "speed",
-    "path",
-    "lane",
-    "time_jitter_s",
-    "accel_mps2",
-    "lookahead_s",
-    "lookahead_min_m",
-    "heading_tau_s",
-}
+_PARAM_KEYS = set(PolicyParamsSpec.model_fields)  # validated at load by the schema
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,51 @@ VERDICT_COLOURS = {
 }
 OBSERVER_COLOUR = "#1565c0"
 TARGET_COLOUR = "#111111"
+# Γ* is magenta and thin: never the black of the true path, nor a verdict colour (purple: unknown).
+GT_COLOUR = "#cc33cc"
+RESTRICTED_FACE, RESTRICTED_EDGE = "#f4b6b6", "#c0392b"
+NAV_NAME = {"marine": "water", "road": "road"}
+LAND_NAME = {"marine": "land", "road": "off-road"}
+
+
+def map_legend(patches, scenario: Any, style: dict) -> list[tuple[Any, str]]:
+    """(handle, label) for every map layer the scene has: what each colour and hatching means."""
+    from matplotlib.lines import Line2D
+
+    dom = scenario.domain
+    out = [
+        (
+            patches.Patch(facecolor=style["land"], edgecolor="#999999", lw=0.6),
+            LAND_NAME.get(dom, "outside"),
+        ),
+        (
+            patches.Patch(facecolor=style["nav"], edgecolor=style["nav_edge"], lw=0.8),
+            f"{NAV_NAME.get(dom, 'navigable')} (navigable)",
+        ),
+    ]
+    if len(scenario.obstacles):
+        out.append(
+            (patches.Patch(facecolor=style["obst"], edgecolor="#333333", lw=0.6), "obstacles")
+        )
+    if len(scenario.restricted):
+        out.append(
+            (
+                patches.Patch(
+                    facecolor=RESTRICTED_FACE, edgecolor=RESTRICTED_EDGE, hatch="///", lw=0.8
+                ),
+                "restricted zone (hatched)",
+            )
+        )
+    if len(scenario.lanes):
+        # White road lane marks would vanish on the legend's white: draw the key in grey.
+        c = style["lane"] if dom != "road" else "#777777"
+        out.append(
+            (
+                Line2D([], [], color=c, lw=1.0, ls=(0, (4, 3)), marker=">", ms=5, markevery=[1]),
+                "lane centre (dashed), arrow: travel direction",
+            )
+        )
+    return out
 
 
 def _poly_patches(patches, geom, **kw) -> list:
@@ -87,9 +132,9 @@ def draw_map(ax, patches, scenario: Any, style: dict) -> None:
         for pp in _poly_patches(
             patches,
             poly,
-            facecolor="#f4b6b6",
+            facecolor=RESTRICTED_FACE,
             alpha=0.45,
-            edgecolor="#c0392b",
+            edgecolor=RESTRICTED_EDGE,
             hatch="///",
             linewidth=1.0,
             zorder=2,
@@ -162,6 +207,8 @@ def draw_footprint(
             corners, closed=True, facecolor=colour, edgecolor="white", linewidth=0.8, zorder=8
         )
     )
+    if not label:
+        return
     ax.annotate(
         label,
         xy=state[:2],
@@ -194,7 +241,11 @@ def draw_grid(ax, view, major: float) -> None:
     ax.set_ylabel("y [m] (north)", fontsize=9)
 
 
-def draw_episode(ax, patches, scenario, episode, ui, k_now, t_now, show_truth, scale) -> None:
+def draw_episode(
+    ax, patches, scenario, episode, ui, k_now, t_now, show_truth, scale, compact: bool = False
+) -> None:
+    """Target truth, observations (1σ circles), estimate. ``compact``: no text on the map (small
+    panels of a grid, whose legend names everything)."""
     from matplotlib.patches import Circle, Wedge
 
     n = scenario.n_steps
@@ -218,9 +269,20 @@ def draw_episode(ax, patches, scenario, episode, ui, k_now, t_now, show_truth, s
             lw=1.8,
             ls=(0, (4, 2)),
             zorder=7,
-            label=f"target true future ({scenario.horizon_s:g} s)",
+            label="target true future (black dashes)"
+            if compact
+            else f"target true future ({scenario.horizon_s:g} s, black dashes)",
         )
-        draw_footprint(ax, patches, episode.target[k_now], L, W, TARGET_COLOUR, "target", scale)
+        draw_footprint(
+            ax,
+            patches,
+            episode.target[k_now],
+            L,
+            W,
+            TARGET_COLOUR,
+            "" if compact else "target",
+            scale,
+        )
     obs = [o for o in episode.observations if o.t_s <= t_now + 1e-9]
     for i, o in enumerate(obs):
         ax.add_patch(
@@ -243,6 +305,8 @@ def draw_episode(ax, patches, scenario, episode, ui, k_now, t_now, show_truth, s
             zorder=7.6,
             label="observations (1σ circles)" if i == 0 else None,
         )
+        if compact:
+            continue
         ax.annotate(
             f"{o.t_s:g}s",
             xy=o.xy,
@@ -288,6 +352,8 @@ def draw_episode(ax, patches, scenario, episode, ui, k_now, t_now, show_truth, s
         zorder=8,
         arrowprops={"arrowstyle": "-|>", "color": "#e64a19", "lw": 1.6},
     )
+    if compact:
+        return
     ax.annotate(
         f"target est. {v:.2f} m/s",
         xy=(x, y),

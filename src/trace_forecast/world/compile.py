@@ -61,6 +61,7 @@ class MapArrays:
     cell_axis: np.ndarray  # (N, 4) per cell item: the part's edge that best separates the cell's
     # centre from it: normal x, y, emax + margin_m, emin - margin_m (the kernels test it first)
     cell_bit: np.ndarray  # (N,) int64 per cell item: its reason bit, 1 << (5 + layer)
+    sweep_reach_m: float = 0.0  # lists also cover a footprint centred this much outside the cell
 
 
 @dataclass(frozen=True)
@@ -159,9 +160,14 @@ def _csr(
     return np.cumsum(start), items.astype(np.int64), order
 
 
-def compile_map(sc: Scenario, margin_m: float, cell_m: float | None = None) -> MapArrays:
+def compile_map(
+    sc: Scenario, margin_m: float, cell_m: float | None = None, sweep: bool = True
+) -> MapArrays:
     """Compile the geometry layers of ``sc`` (see module docstring). ``margin_m`` grows the cells'
-    reach so the lists stay complete under the kernels' conservative margin."""
+    reach so the lists stay complete under the kernels' conservative margin; ``sweep`` grows it
+    by ``sweep_reach_m`` (half the longest step at the speed limit, at least half a cell), so a
+    cell's list also holds every part the footprint can touch on a step of chord at most
+    ``2 * sweep_reach_m`` whose chord midpoint is in the cell (the swept-footprint check)."""
     length, width = sc.footprint
     radius = 0.5 * math.hypot(length, width)  # footprint circumradius [m]
     nav = sc.navigable
@@ -205,7 +211,11 @@ def compile_map(sc: Scenario, margin_m: float, cell_m: float | None = None) -> M
         circle[i] = (c[0], c[1], np.linalg.norm(r - c, axis=1).max())
 
     n_cells = nx * ny
-    grow = radius + 10 * margin_m + 1e-9 * max(w, h)
+    # Half the longest step the speed limit allows (or half a cell): then the cell of a step's
+    # chord midpoint lists every part that step's swept footprint can touch.
+    step_m = sc.limits.max_speed_mps * sc.dt_s * (1.0 + 1e-6)
+    reach = max(0.5 * cell_m, 0.5 * step_m) if sweep else 0.0
+    grow = radius + reach + 10 * margin_m + 1e-9 * max(w, h)
     cells_l, items_l, edges_l = [], [], []
     full = np.zeros(n_cells, dtype=np.int64)
     for i, r in enumerate(rings):
@@ -237,6 +247,7 @@ def compile_map(sc: Scenario, margin_m: float, cell_m: float | None = None) -> M
         cell_full=full,
         cell_axis=np.c_[normals[edges], emax[edges] + margin_m, emin[edges] - margin_m][order],
         cell_bit=(1 << (5 + np.asarray(ring_layer, dtype=np.int64)[items]))[order],
+        sweep_reach_m=float(reach),
     )
 
 

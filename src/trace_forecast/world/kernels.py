@@ -51,6 +51,7 @@ CODES = (
     "sep.observer",
     "obs.inconsistent",
     "parse.invalid",
+    "sep.agent",  # recorded traffic only: judged in world/agents.py, appended to keep the bits
 )
 _B = {c: 1 << i for i, c in enumerate(CODES)}
 SPEED, ACCEL, CURV, YAW, HEAD = (_B[c] for c in CODES[:5])
@@ -76,7 +77,11 @@ PARSE = _B["parse.invalid"]
     K_HL,
     K_HW,
     K_MARGIN,
-) = range(16)
+    K_ATOL,
+    K_STOL,
+    K_SWEEP_TOL,
+    K_SWEEP_REACH,
+) = range(20)
 # Layout of the rule vector ``rp``.
 R_SEP_ON, R_SEP, R_R9_ON, R_R9_TOL, R_CF_ON, R_CF_S = range(6)
 
@@ -111,12 +116,22 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
     four = kp[K_FOUR] > 0.5
     rel, pos = kp[K_REL], kp[K_POS]
     dt = kp[K_DT]
+    # Tolerances (docs/world.md, "Tolerances"): each position may be off by pos [m], each heading
+    # by atol [rad], each speed by stol [m/s] from a trajectory within the limits (rounding of a
+    # written file); ``rel`` covers the float rounding of the checks themselves.
+    atol, stol = kp[K_ATOL], kp[K_STOL]
+    ca, sa = math.cos(atol), math.sin(atol)
     vmax_t = kp[K_VMAX] * (1.0 + rel) + 1e-9
     vmin_t = kp[K_VMIN] * (1.0 - rel) - 1e-9
+    vmax_c, vmin_c = vmax_t + stol, vmin_t - stol  # the speed column
     amax_t = (kp[K_AMAX] * (1.0 + rel) + 1e-9) * dt
     dmax_t = (kp[K_DMAX] * (1.0 + rel) + 1e-9) * dt
+    # Step lengths (from positions) of consecutive steps differ by dt^2 times the mean of two
+    # accelerations [m]; each length may be off by 2 pos f + chord atol (f = arc / chord <= pi/2).
+    amax_s, dmax_s = amax_t * dt + 2.0 * _PI * pos, dmax_t * dt + 2.0 * _PI * pos
+    amax_t, dmax_t = amax_t + 2.0 * stol, dmax_t + 2.0 * stol
     kmax_t = kp[K_KMAX] * (1.0 + rel)
-    wmax_t = (kp[K_WMAX] * (1.0 + rel) + 1e-12) * dt
+    wmax_t = (kp[K_WMAX] * (1.0 + rel) + 1e-12) * dt + 2.0 * atol
     hsin, srel, sabs = kp[K_HSIN], kp[K_SREL], kp[K_SABS]
     sep_on = rp[R_SEP_ON] > 0.5
     sep2 = rp[R_SEP] * rp[R_SEP]
@@ -126,6 +141,8 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
     cf_s = rp[R_CF_S]
     hl, hw, m = kp[K_HL], kp[K_HW], kp[K_MARGIN]
     rad = math.sqrt(hl * hl + hw * hw) + m
+    sweep_tol, sweep_g = kp[K_SWEEP_TOL], kp[K_SWEEP_REACH]
+    sweep_on = sweep_tol > 0.0 and len(part_vstart) > 1
     x_lo, y_lo, x_hi, y_hi = box[0], box[1], box[2], box[3]
     n_seg = len(seg_a)
     n_lanes = len(lane_hw)
@@ -174,11 +191,12 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 continue
         bits = 0
         first = T
+        arc_prev = chord_prev = 0.0
         # B: waypoint k's speed column and separation, and the step k-1 -> k (reports k).
         for k in range(T):
             x, y, h, v = traj[b, k, 0], traj[b, k, 1], traj[b, k, 2], traj[b, k, 3]
             hit = 0  # the reason bits found at waypoint k
-            if v > vmax_t or v < vmin_t:
+            if v > vmax_c or v < vmin_c:
                 hit |= SPEED
             if sep_on:
                 dx, dy = x - obs_traj[k, 0], y - obs_traj[k, 1]
@@ -189,7 +207,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 h0, v0 = traj[b, k - 1, 2], traj[b, k - 1, 3]
                 dx, dy = x - x0, y - y0
                 chord = math.sqrt(dx * dx + dy * dy)
-                dh = _wrap(h - h0)
+                dh = _wrap(traj[b, k, 2] - h0)
                 hd = 0.5 * dh
                 if abs(hd) <= 0.7853981633974483:  # the common case: no argument reduction
                     hs, hc = ksin(hd, 0.0), kcos(hd, 0.0)
@@ -200,24 +218,46 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 arc = (
                     chord * (half / sin_half) if half > 1e-8 else chord * (1.0 + half * half / 6.0)
                 )
-                if arc > vmax_t * dt or arc < vmin_t * dt:
-                    hit |= SPEED
+                # Near a limit, judge the most lenient step the tolerances allow: chord within
+                # 2 pos and half the heading change within atol (sin(half -+ atol) by the
+                # angle-sum formula; cos(half) = |hc| as half <= pi / 2).
+                if arc > vmax_t * dt:
+                    lo = half - atol
+                    if lo > 1e-8:
+                        f = lo / (sin_half * ca - abs(hc) * sa)
+                    else:
+                        f = 1.0 + lo * lo / 6.0 if lo > 0.0 else 1.0
+                    if max(chord - 2.0 * pos, 0.0) * f > vmax_t * dt:
+                        hit |= SPEED
+                elif arc < vmin_t * dt:
+                    hi = min(half + atol, 0.5 * _PI)
+                    f = hi / min(sin_half * ca + abs(hc) * sa, 1.0) if hi > 1e-8 else 1.0
+                    if (chord + 2.0 * pos) * f < vmin_t * dt:
+                        hit |= SPEED
                 if v - v0 > amax_t or v0 - v > dmax_t:
                     hit |= ACCEL
+                if not four and k > 1:
+                    # Positions only: the step speeds force a speed change that one step's
+                    # acceleration limits cannot give (the derived speed column averages it out).
+                    slack = (chord + chord_prev) * atol
+                    if arc - arc_prev > amax_s + slack or arc_prev - arc > dmax_s + slack:
+                        hit |= ACCEL
+                arc_prev, chord_prev = arc, chord
                 # 2 sin(|dh|/2) / chord <= kmax, written so a zero chord (turning in place) fails.
-                if 2.0 * sin_half > kmax_t * (chord + pos):
-                    hit |= CURV
+                if 2.0 * sin_half > kmax_t * (chord + 2.0 * pos):
+                    if sin_half * ca - abs(hc) * sa > 0.5 * kmax_t * (chord + 2.0 * pos):
+                        hit |= CURV
                 if abs(dh) > wmax_t:
                     hit |= YAW
                 if four:
                     badh = False
-                    if chord > pos:
+                    if chord > 4.0 * pos:
                         # Direction h0 + dh/2 by the angle-sum formula (no further sin / cos).
                         s0, c0 = scs[k - 1, 0], scs[k - 1, 1]
                         ux, uy = c0 * hc - s0 * hs, s0 * hc + c0 * hs
                         along = dx * ux + dy * uy
                         perp = abs(dx * uy - dy * ux)
-                        badh = along <= 0.0 or perp > hsin * chord + pos
+                        badh = along <= 0.0 or perp > hsin * chord + 2.0 * pos
                     mean_v = 0.5 * (v0 + v)
                     if abs(arc / dt - mean_v) > srel * abs(mean_v) + sabs:
                         badh = True
@@ -304,8 +344,95 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                     run = run + 1 if (directed and not agree) else 0
                     if cf_on and run > 0 and run * dt > cf_s + 1e-9:
                         hit |= ONCOMING if cf_s > 0.0 else WRONG
-            # Footprint vs the convex map parts.
+            # Footprint (waypoint k) and swept footprint (step k-1 -> k; reports k). First a cheap
+            # proof that both are clear: every pose of the step lies within chord / 2 of the
+            # chord's midpoint, so that cell lists every part the step can touch, and the swept
+            # area lies within the sagitta bound g of the hull of the step's end footprints; a
+            # part separated from that hull grown by g is touched by neither. Where the proof
+            # fails: the exact waypoint test, then the sub-stepped sweep.
             if not (fast and hit):
+                proven = False
+                ac = as_ = 0.0
+                n = 0
+                if k > 0 and sweep_on:
+                    x0, y0, h0 = traj[b, k - 1, 0], traj[b, k - 1, 1], traj[b, k - 1, 2]
+                    ac, as_ = scs[k - 1, 1], scs[k - 1, 0]
+                    ddx, ddy = x - x0, y - y0
+                    chord = math.sqrt(ddx * ddx + ddy * ddy)
+                    dh = _wrap(traj[b, k, 2] - h0)
+                    half = 0.5 * abs(dh)
+                    # An upper bound of the arc length (x / sin x <= 1 + x^2 / 5 for x <= 1).
+                    arc = (
+                        chord * (1.0 + 0.2 * half * half)
+                        if half <= 1.0
+                        else chord * half / math.sin(half)
+                    )
+                    n = 1  # sub-steps: decided only where the proof below fails
+                    mx, my = 0.5 * (x0 + x), 0.5 * (y0 + y)
+                    if chord <= 2.0 * sweep_g and not (
+                        mx < x_lo or mx > x_hi or my < y_lo or my > y_hi
+                    ):
+                        qm = min(int((my - y_lo) * icell), ny - 1) * nx + min(
+                            int((mx - x_lo) * icell), nx - 1
+                        )
+                        g = (arc + (rad - m) * abs(dh)) * abs(dh) / 8.0 + m
+                        rr0 = rad + 0.5 * chord + g
+                        proven = True
+                        for j in range(cs[qm], cs[qm + 1]):
+                            lb = cbit[j]
+                            if bits & lb:
+                                continue  # this layer is already known to be hit
+                            nx_, ny_ = cax[j, 0], cax[j, 1]
+                            pa, pb = x0 * nx_ + y0 * ny_, x * nx_ + y * ny_
+                            lo_, hi_ = min(pa, pb) - g, max(pa, pb) + g
+                            if lo_ - rad > cax[j, 2] or hi_ + rad < cax[j, 3]:
+                                continue  # even the footprints' circumcircles are apart
+                            ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
+                            rb = hl * abs(ch * nx_ + sh * ny_) + hw * abs(ch * ny_ - sh * nx_)
+                            if (
+                                min(pa - ra, pb - rb) - g > cax[j, 2]
+                                or max(pa + ra, pb + rb) + g < cax[j, 3]
+                            ):
+                                continue
+                            p = ci[j]
+                            qx, qy = mx - part_circle[p, 0], my - part_circle[p, 1]
+                            rr = rr0 + part_circle[p, 2]
+                            if qx * qx + qy * qy > rr * rr:
+                                continue
+                            apart = False
+                            for ee in range(part_vstart[p], part_vstart[p + 1]):
+                                nx_, ny_ = normals[ee, 0], normals[ee, 1]
+                                pa, pb = x0 * nx_ + y0 * ny_, x * nx_ + y * ny_
+                                ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
+                                rb = hl * abs(ch * nx_ + sh * ny_) + hw * abs(ch * ny_ - sh * nx_)
+                                if (
+                                    min(pa - ra, pb - rb) - g > emax[ee] + m
+                                    or max(pa + ra, pb + rb) + g < emin[ee] - m
+                                ):
+                                    apart = True
+                                    break
+                            if not apart:
+                                # The end footprints' own axes (a kerb's triangles often need them).
+                                for t in range(4):
+                                    c_, s_ = (ac, as_) if t < 2 else (ch, sh)
+                                    ux, uy = (c_, s_) if t % 2 == 0 else (-s_, c_)
+                                    pa, pb = x0 * ux + y0 * uy, x * ux + y * uy
+                                    ra = hl * abs(ac * ux + as_ * uy) + hw * abs(ac * uy - as_ * ux)
+                                    rb = hl * abs(ch * ux + sh * uy) + hw * abs(ch * uy - sh * ux)
+                                    vlo, vhi = np.inf, -np.inf
+                                    for ee in range(part_vstart[p], part_vstart[p + 1]):
+                                        pv = verts[ee, 0] * ux + verts[ee, 1] * uy
+                                        vlo, vhi = min(vlo, pv), max(vhi, pv)
+                                    if (
+                                        min(pa - ra, pb - rb) - g > vhi + m
+                                        or max(pa + ra, pb + rb) + g < vlo - m
+                                    ):
+                                        apart = True
+                                        break
+                            if not apart:
+                                proven = False
+                                break
+            if not (fast and hit) and not proven:
                 hits = 0
                 if not inside:
                     hits = 1 << MAP0  # a centre outside the box is off-road
@@ -355,6 +482,69 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                             if fast:
                                 break
                 hit |= hits
+            if k > 0 and sweep_on and n > 0 and not proven and not (fast and hit):
+                x0, y0, h0 = traj[b, k - 1, 0], traj[b, k - 1, 1], traj[b, k - 1, 2]
+                ddx, ddy = x - x0, y - y0
+                dh = _wrap(traj[b, k, 2] - h0)
+                n = sweep_substeps(arc, abs(dh), rad - m, sweep_tol, sweep_g)
+                ax, ay = x0, y0
+                hits = 0
+                for jj in range(1, n + 1):
+                    if jj == n:
+                        bx, by, bc, bs = x, y, ch, sh
+                    else:
+                        bx, by, bc, bs = _sweep_pose(x0, y0, h0, ddx, ddy, dh, jj / n)
+                    mx, my = 0.5 * (ax + bx), 0.5 * (ay + by)
+                    if mx < x_lo or mx > x_hi or my < y_lo or my > y_hi:
+                        hits |= 1 << MAP0
+                    else:
+                        qm = min(int((my - y_lo) * icell), ny - 1) * nx + min(
+                            int((mx - x_lo) * icell), nx - 1
+                        )
+                        rr0 = rad + 0.5 * math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+                        for j in range(cs[qm], cs[qm + 1]):
+                            lb = cbit[j]
+                            if (bits | hit | hits) & lb:
+                                continue
+                            # Projections of the hull = hull of the two footprints'.
+                            nx_, ny_ = cax[j, 0], cax[j, 1]
+                            pa, pb = ax * nx_ + ay * ny_, bx * nx_ + by * ny_
+                            ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
+                            rb = hl * abs(bc * nx_ + bs * ny_) + hw * abs(bc * ny_ - bs * nx_)
+                            if (
+                                min(pa - ra, pb - rb) > cax[j, 2]
+                                or max(pa + ra, pb + rb) < cax[j, 3]
+                            ):
+                                continue
+                            p = ci[j]
+                            qx, qy = mx - part_circle[p, 0], my - part_circle[p, 1]
+                            rr = rr0 + part_circle[p, 2]
+                            if qx * qx + qy * qy > rr * rr:
+                                continue
+                            e0, e1 = part_vstart[p], part_vstart[p + 1]
+                            apart = False
+                            for ee in range(e0, e1):
+                                nx_, ny_ = normals[ee, 0], normals[ee, 1]
+                                pa, pb = ax * nx_ + ay * ny_, bx * nx_ + by * ny_
+                                ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
+                                rb = hl * abs(bc * nx_ + bs * ny_) + hw * abs(bc * ny_ - bs * nx_)
+                                if (
+                                    min(pa - ra, pb - rb) > emax[ee] + m
+                                    or max(pa + ra, pb + rb) < emin[ee] - m
+                                ):
+                                    apart = True
+                                    break
+                            if apart or _hull_apart(
+                                ax, ay, ac, as_, bx, by, bc, bs, hl, hw, m, verts, e0, e1
+                            ):
+                                continue
+                            hits |= lb
+                            if fast:
+                                break
+                    if fast and hits:
+                        break
+                    ax, ay, ac, as_ = bx, by, bc, bs
+                hit |= hits
             if hit:
                 bits |= hit
                 first = min(first, k)
@@ -365,33 +555,112 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
 
 
 @njit(cache=True)
-def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
-    """Pass 2 (COLREG encounter rules) over the batch; updates out_bits / out_first."""
+def sweep_substeps(arc, phi, radius, tol, reach):
+    """Sub-steps for a step of arc length ``arc`` [m] turning by ``phi`` [rad] (>= 0): enough that
+    each sub-step's true swept footprint lies within ``tol`` [m] of the convex hull of its two end
+    footprints (sagitta bound ``(arc + radius phi) phi / (8 n^2) <= tol``, ``radius`` the
+    footprint's half diagonal) and that each sub-step's chord is at most ``2 reach`` [m]."""
+    n = 1.0
+    if phi > 0.0:
+        n = max(n, math.ceil(math.sqrt((arc + radius * phi) * phi / (8.0 * tol))))
+    if reach > 0.0:
+        n = max(n, math.ceil(arc / (2.0 * reach)))
+    return int(min(n, 4096.0))
+
+
+@njit(cache=True, inline="always")
+def _sweep_pose(x0, y0, h0, dx, dy, dh, u):
+    """Pose (x, y, cos h, sin h) a fraction ``u`` along the arc from (x0, y0, h0) whose chord is
+    (dx, dy) and whose heading changes by ``dh``: the chord factor sin(u dh/2) / sin(dh/2), the
+    chord direction turned by (u - 1) dh / 2, the heading h0 + u dh."""
+    bs, bc = sincos(h0 + u * dh)
+    f = math.sin(0.5 * u * dh) / math.sin(0.5 * dh) if abs(dh) > 2e-8 else u
+    rs, rc = sincos((u - 1.0) * 0.5 * dh)
+    return x0 + f * (dx * rc - dy * rs), y0 + f * (dx * rs + dy * rc), bc, bs
+
+
+@njit(cache=True)
+def _hull_apart(ax, ay, ac, as_, bx, by, bc, bs, hl, hw, m, verts, e0, e1):
+    """True if an edge normal of the convex hull of footprints a and b separates it from the
+    convex part with vertices ``verts[e0:e1]``. The hull's edges lie on the footprints' edges or
+    bridge a corner of a to a corner of b, so the footprints' axes and the normals of all 16
+    corner-to-corner bridges hold every hull edge normal: with the part's own normals (tried
+    before this is called) the separating-axis test is exact."""
+    for t in range(20):
+        if t < 4:
+            c, s = (ac, as_) if t < 2 else (bc, bs)
+            ux, uy = (c, s) if t % 2 == 0 else (-s, c)
+        else:
+            i, j = (t - 4) // 4, (t - 4) % 4
+            # Corner i of a, corner j of b: (+l, +w), (-l, +w), (-l, -w), (+l, -w).
+            ua = hl if i == 0 or i == 3 else -hl
+            wa = hw if i < 2 else -hw
+            ub = hl if j == 0 or j == 3 else -hl
+            wb = hw if j < 2 else -hw
+            cx = (bx + ub * bc - wb * bs) - (ax + ua * ac - wa * as_)
+            cy = (by + ub * bs + wb * bc) - (ay + ua * as_ + wa * ac)
+            ln = math.sqrt(cx * cx + cy * cy)
+            if ln < 1e-12:
+                continue
+            ux, uy = -cy / ln, cx / ln
+        pa, pb = ax * ux + ay * uy, bx * ux + by * uy
+        ra = hl * abs(ac * ux + as_ * uy) + hw * abs(ac * uy - as_ * ux)
+        rb = hl * abs(bc * ux + bs * uy) + hw * abs(bc * uy - bs * ux)
+        vmin, vmax = np.inf, -np.inf
+        for e in range(e0, e1):
+            pv = verts[e, 0] * ux + verts[e, 1] * uy
+            vmin, vmax = min(vmin, pv), max(vmax, pv)
+        if min(pa - ra, pb - rb) > vmax + m or max(pa + ra, pb + rb) < vmin - m:
+            return True
+    return False
+
+
+# Encounter classes (``WorldModel.encounters``), as the COLREG kernel classifies waypoint 0.
+ENCOUNTERS = (
+    "none",
+    "head_on",
+    "overtaking",
+    "overtaken",
+    "crossing_give_way",
+    "crossing_stand_on",
+)
+
+
+@njit(cache=True)
+def _colreg_batch(traj, colreg, obs_traj, hsig, fast, out_bits, out_first, out_enc):
+    """Pass 2 (COLREG encounter rules) over the batch; updates out_bits / out_first and writes
+    each trajectory's encounter class (index into ENCOUNTERS, from the first enabled rule's
+    parameters) to out_enc.
+
+    Active (risk of collision, Rule 7): closing at waypoint 0, range <= range_m, and the
+    straight-line closest approach within the look-ahead, at min(t_cpa, lookahead_s), is at most
+    cpa_m. Head-on (Rule 14(a), with 14(c)'s "in doubt, assume head-on"): each within
+    head_on + max(doubt, doubt_sigmas * hsig[b]) of the other's bow."""
     max_range = -1.0
-    cos_ho = np.empty(4)
-    cos_ot = np.empty(4)
     for i in range(4):
         if colreg[i, 0] > 0.5:
             max_range = max(max_range, colreg[i, 1])
-        cos_ho[i] = math.cos(colreg[i, 3])
+    cos_ot = np.empty(4)
+    for i in range(4):
         cos_ot[i] = math.cos(colreg[i, 4])
     ocs = np.empty((obs_traj.shape[0], 2))  # the observer's heading cos / sin, once per batch
     for k in range(obs_traj.shape[0]):
         ocs[k, 0], ocs[k, 1] = math.cos(obs_traj[k, 2]), math.sin(obs_traj[k, 2])
+    T = traj.shape[1]
     for b in range(traj.shape[0]):
+        out_enc[b] = 0
         if out_bits[b] & PARSE:
             continue
         bits = out_bits[b]
         first = out_first[b]
         if fast and first == 0:
             continue
-        T = traj.shape[1]
         x0, y0, h0, v0 = traj[b, 0, 0], traj[b, 0, 1], traj[b, 0, 2], traj[b, 0, 3]
-        ox, oy, oh, ov = obs_traj[0, 0], obs_traj[0, 1], obs_traj[0, 2], obs_traj[0, 3]
+        ox, oy, ov = obs_traj[0, 0], obs_traj[0, 1], obs_traj[0, 3]
         dx, dy = ox - x0, oy - y0
         r0 = math.sqrt(dx * dx + dy * dy)
         ct, st = math.cos(h0), math.sin(h0)
-        co, so = math.cos(oh), math.sin(oh)
+        co, so = ocs[0, 0], ocs[0, 1]
         vrx = ov * co - v0 * ct
         vry = ov * so - v0 * st
         rdot = dx * vrx + dy * vry
@@ -399,7 +668,6 @@ def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
             continue  # opening, or out of every rule's range: no encounter (the common case)
         dv2 = vrx * vrx + vry * vry
         tcpa = -rdot / dv2 if dv2 > 0.0 else 0.0
-        dcpa = math.hypot(dx + vrx * tcpa, dy + vry * tcpa)
         # Bearings without atan2: |bearing| <= a  <=>  (bow unit vector . d) >= |d| cos(a).
         fwd_t = ct * dx + st * dy  # how far the observer is ahead of the target's bow [m]
         port_t = ct * dy - st * dx  # > 0: the observer is on the target's port side
@@ -413,15 +681,31 @@ def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
                 dmin = d2
                 kcpa = k
         limit = first if fast else T
+        enc_set = False
         for i in range(4):
-            if colreg[i, 0] < 0.5 or r0 > colreg[i, 1] or rdot >= 0.0 or dcpa > colreg[i, 2]:
+            if colreg[i, 0] < 0.5 or r0 > colreg[i, 1]:
+                continue
+            tc = min(tcpa, colreg[i, 6])  # the closest approach within the look-ahead [s]
+            if math.hypot(dx + vrx * tc, dy + vry * tc) > colreg[i, 2]:
                 continue
             val = colreg[i, 5]
-            r_ho, r_ot = r0 * cos_ho[i], r0 * cos_ot[i]
+            sector = colreg[i, 3] + max(colreg[i, 7], colreg[i, 8] * hsig[b])
+            r_ho = r0 * math.cos(min(sector, _PI))
+            r_ot = r0 * cos_ot[i]
             head_on = fwd_t >= r_ho and fwd_o >= r_ho
-            overtaking = fwd_o <= r_ot and fwd_t > r_ot
-            overtaken = fwd_t <= r_ot
+            overtaking = not head_on and fwd_o <= r_ot and fwd_t > r_ot
+            overtaken = not head_on and fwd_t <= r_ot
             crossing = not (head_on or overtaking or overtaken)
+            if not enc_set:
+                enc_set = True
+                if head_on:
+                    out_enc[b] = 1
+                elif overtaking:
+                    out_enc[b] = 2
+                elif overtaken:
+                    out_enc[b] = 3
+                else:
+                    out_enc[b] = 4 if port_t < 0.0 else 5
             hit = -1
             if i == 0 and overtaking:  # r13: keep clear while overtaking
                 for k in range(min(T, limit)):
@@ -471,8 +755,12 @@ def _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first):
 def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
                  part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
                  ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
-                 lane_dir, lane_channel, lane_speed, fast, out_bits, out_first):  # fmt: skip
+                 lane_dir, lane_channel, lane_speed, fast, out_bits, out_first, hsig=None,
+                 out_enc=None):  # fmt: skip
     """Judge ``traj (B, T, 4)``; write reason bits and the first violating index (T if none).
+
+    ``hsig`` (B,): the heading sigma [rad] of each trajectory's start (Rule 14(c) doubt; zeros if
+    None); ``out_enc`` (B,) int64 receives the encounter class (index into ENCOUNTERS).
 
     Batch kernels rather than one loop calling per-trajectory helpers: numba passes arrays to a
     helper with reference counting, which cost more than a short trajectory's checks."""
@@ -480,5 +768,12 @@ def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cful
                  part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
                  ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
                  lane_dir, lane_channel, lane_speed, fast, out_bits, out_first)  # fmt: skip
+    B = traj.shape[0]
+    if out_enc is None:
+        out_enc = np.zeros(B, dtype=np.int64)
     if (colreg[:, 0] > 0.5).any():
-        _colreg_batch(traj, colreg, obs_traj, fast, out_bits, out_first)
+        if hsig is None:
+            hsig = np.zeros(B)
+        _colreg_batch(traj, colreg, obs_traj, hsig, fast, out_bits, out_first, out_enc)
+    else:
+        out_enc[:] = 0

@@ -41,6 +41,9 @@ class AnthropicProposer(VLMProposer):
     def _connection_types(self) -> tuple[type[BaseException], ...]:
         return (self._sdk().APIConnectionError, ConnectionError)
 
+    def _invalid_types(self) -> tuple[type[BaseException], ...]:
+        return (self._sdk().APIResponseValidationError, ValueError)
+
     def _complete(self, call: Call, use_schema: bool) -> RawAnswer:
         content: list[dict[str, Any]] = []
         if call.png is not None:

@@ -38,6 +38,9 @@ class OpenAICompatProposer(VLMProposer):
     def _connection_types(self) -> tuple[type[BaseException], ...]:
         return (self._sdk().APIConnectionError, ConnectionError)
 
+    def _invalid_types(self) -> tuple[type[BaseException], ...]:
+        return (self._sdk().APIResponseValidationError, ValueError)
+
     def _hosted(self) -> bool:
         return self.base_url is None or urlparse(self.base_url).hostname == "api.openai.com"
 

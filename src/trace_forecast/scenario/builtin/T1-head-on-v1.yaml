@@ -66,7 +66,9 @@ rules:
       Head-on situation: when two power-driven vessels meet on reciprocal or nearly reciprocal
       courses, each shall alter course to starboard so that they pass port to port. The target must
       not turn to port while the encounter lasts and must leave the observer on its port side.
-    params: {range_m: 200.0, head_on_sector_deg: 6.0, max_port_deg: 10.0}
+    # doubt_deg: Rule 14(c), in doubt assume head-on: about 2 sigma of the estimate's heading at the
+    # shortest observation interval (sqrt(2) * 0.5 m / (0.9 m/s * 4 s) = 11 deg); docs/world.md.
+    params: {range_m: 200.0, head_on_sector_deg: 6.0, doubt_deg: 20.0, max_port_deg: 5.0}
   - id: sep.observer
     text: The target keeps at least the minimum separation from the observer at all times.
     params: {min_sep_m: 6.0}

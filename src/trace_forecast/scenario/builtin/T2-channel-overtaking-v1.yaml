@@ -92,7 +92,7 @@ observation:
   n_updates: 5
 evaluation:
   # Calibrated in docs/protocol.md (python -m trace_forecast.evaluate.calibrate).
-  epsilon_m: 5.0
+  epsilon_m: 5.5
   n_hypotheses: 128
   max_calls: 12
   lattice: {segments: 5, dedup_cell_m: 1.0, dedup_heading_deg: 10, dedup_speed_mps: 0.25}

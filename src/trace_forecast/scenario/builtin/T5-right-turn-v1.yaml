@@ -111,7 +111,7 @@ observation:
   n_updates: 5
 evaluation:
   # Calibrated in docs/protocol.md (python -m trace_forecast.evaluate.calibrate).
-  epsilon_m: 4.0
+  epsilon_m: 4.5
   n_hypotheses: 128
   max_calls: 12
   lattice:

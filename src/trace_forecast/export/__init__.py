@@ -1,0 +1,1 @@
+"""Writing results back out in other tools' formats (CommonRoad: :mod:`.commonroad`)."""

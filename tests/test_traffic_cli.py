@@ -1,0 +1,71 @@
+"""``trace-forecast traffic FILE.xml``: the world model's verdict on every recorded vehicle."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from trace_forecast.world.traffic import MIN_STEPS, judge_traffic
+
+DATA = Path(__file__).parent / "data" / "commonroad"
+FILES = sorted(DATA.glob("*.xml"))
+# Rejections after smoothing, each explained in docs/real-traffic.md ("Rejections"): a recorded
+# NGSIM queue whose boxes overlap (a data defect) and a left turn outside every lanelet of its
+# direction (a map defect).
+EXPECTED_REJECTED = {
+    "USA_Lanker-1_1_T-1.xml": {1247: "sep.agent", 1266: "sep.agent"},
+    "USA_Peach-4_8_T-1.xml": {605: "road.wrong_way"},
+    "USA_US101-4_1_T-1.xml": {},
+}
+
+
+@pytest.fixture(scope="module", params=FILES, ids=lambda p: p.stem)
+def judged(request):
+    return request.param, judge_traffic(request.param), judge_traffic(request.param, raw=True)
+
+
+def test_contract_and_verdicts(judged):
+    path, res, raw = judged
+    assert set(res) == {"file", "dt_s", "vehicles", "accepted_share"}
+    assert res["file"] == path.name and res["dt_s"] == pytest.approx(0.1)
+    for r in res["vehicles"]:
+        assert set(r) == {"id", "type", "steps", "feasible", "reasons", "first_violation_step"}
+        assert (r["first_violation_step"] == -1) == bool(r["feasible"]) == (not r["reasons"])
+    rejected = {r["id"]: r for r in res["vehicles"] if r["feasible"] is False}
+    expected = EXPECTED_REJECTED[path.name]
+    assert set(rejected) == set(expected)
+    for vid, reason in expected.items():
+        assert rejected[vid]["reasons"] == [reason]
+    counted = [r for r in res["vehicles"] if r["steps"] >= MIN_STEPS]
+    assert res["accepted_share"] == pytest.approx(
+        sum(r["feasible"] for r in counted) / len(counted)
+    )
+    # Judged raw, the noise makes the world model reject real drivers.
+    assert raw["accepted_share"] <= res["accepted_share"]
+    if path.name != "USA_US101-4_1_T-1.xml":
+        assert raw["accepted_share"] < 0.6
+        assert any(
+            c.startswith("kin.") for r in raw["vehicles"] if not r["feasible"] for c in r["reasons"]
+        )
+
+
+def test_cli_json_table_and_plot(tmp_path):
+    path = DATA / "USA_Peach-4_8_T-1.xml"
+    base = [sys.executable, "-c", "from trace_forecast.cli.main import main; main()", "traffic"]
+    res = subprocess.run([*base, str(path), "--json"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert d["file"] == path.name and len(d["vehicles"]) == 9
+    png = tmp_path / "worst.png"
+    res = subprocess.run(
+        [*base, str(path), "--plot", str(png)], capture_output=True, text=True, timeout=600
+    )
+    assert res.returncode == 0, res.stderr
+    assert "605" in res.stdout and "road.wrong_way" in res.stdout and "accepted" in res.stdout
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+    res = subprocess.run([*base, str(tmp_path / "x.yaml")], capture_output=True, text=True)
+    assert res.returncode == 3 and "CommonRoad" in res.stderr and "Traceback" not in res.stderr
