@@ -158,19 +158,31 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cpu", action="store_true", help="time CPU seconds, not wall seconds")
+    ap.add_argument(
+        "--tasks",
+        default="",
+        help="comma-separated workload names to run (e.g. T5-right-turn-v1,map); default all. "
+        "The other workloads are still drawn, so each one's trajectories do not change",
+    )
     args = ap.parse_args()
+    wanted = {t for t in args.tasks.split(",") if t}
     global CLOCK
     if args.cpu:
         CLOCK = time.process_time
     rng = np.random.default_rng(args.seed)
     print(f"NUMBA_NUM_THREADS={os.environ['NUMBA_NUM_THREADS']}, clock={CLOCK.__name__}")
     sc = bench_map_scenario()
-    fa = run("200 m map, 50 rectangles", sc, workload(sc, args.n, rng), args.repeats)
+    traj = workload(sc, args.n, rng)
+    fa = 0
+    if not wanted or "map" in wanted:
+        fa += run("200 m map, 50 rectangles", sc, traj, args.repeats)
     for sid in builtin_ids():
         sc = make_scenario(sid)
         i = sc.spec.target.initial
         around = np.array([i.x, i.y, np.radians(i.heading_deg), i.speed_mps])
-        fa += run(sid, sc, workload(sc, args.n, rng, around), args.repeats)
+        traj = workload(sc, args.n, rng, around)
+        if not wanted or sid in wanted:
+            fa += run(sid, sc, traj, args.repeats)
     print(f"total false accepts: {fa}")
 
 

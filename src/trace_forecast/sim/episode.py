@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..core import Observation, StateEstimate
-from ..errors import TrajectoryError
+from ..errors import InputError, TrajectoryError
 from ..observe.estimate import estimate_state
 from .policies import behaviour_by_name, simulate
 
@@ -95,6 +95,12 @@ class Episode:
 
 
 def _rng(scenario: Any, seed: int) -> np.random.Generator:
+    # Every episode's draws start here, so every caller (CLI or Python) gets the same clear error
+    # instead of numpy's "expected non-negative integer" traceback.
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InputError(
+            f"seed must be a whole number ≥ 0 (it seeds numpy), got {seed!r}; e.g. --seed 0"
+        )
     return np.random.default_rng([int(seed), zlib.crc32(scenario.id.encode())])
 
 
@@ -124,6 +130,19 @@ def _noise(rng: np.random.Generator, n: int, sigma_m: float, gate_sigmas: float)
             break
         e[bad] = rng.normal(0.0, 1.0, (int(bad.sum()), 2))
     return e * sigma_m
+
+
+def _observe(
+    scenario: Any, rng: np.random.Generator, target: np.ndarray, obs_times: np.ndarray
+) -> tuple[Observation, ...]:
+    """Noisy positions of ``target (N, 4)`` (on the scenario's grid) at ``obs_times`` [s]."""
+    o = scenario.spec.observation
+    idx = np.round(obs_times / scenario.dt_s).astype(int)
+    z = target[idx, :2] + _noise(rng, len(idx), o.position_sigma_m, o.gate_sigmas)
+    return tuple(
+        Observation(t_s=float(t), xy=(float(x), float(y)), sigma_m=o.position_sigma_m)
+        for t, (x, y) in zip(obs_times, z, strict=True)
+    )
 
 
 def make_episode(scenario: Any, seed: int, *, behaviour: str | None = None) -> Episode:
@@ -171,13 +190,7 @@ def make_episode(scenario: Any, seed: int, *, behaviour: str | None = None) -> E
     target = simulate(scenario, b, initial[None], n_grid - 1, shift)[0]
     observer = scenario.observer.states(times)
 
-    o = spec.observation
-    idx = np.round(obs_times / dt).astype(int)
-    z = target[idx, :2] + _noise(rng, len(idx), o.position_sigma_m, o.gate_sigmas)
-    observations = tuple(
-        Observation(t_s=float(t), xy=(float(x), float(y)), sigma_m=o.position_sigma_m)
-        for t, (x, y) in zip(obs_times, z, strict=True)
-    )
+    observations = _observe(scenario, rng, target, obs_times)
     return Episode(
         scenario=scenario,
         seed=int(seed),

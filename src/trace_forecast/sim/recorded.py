@@ -32,9 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from ..core import Observation
 from ..errors import ScenarioError
-from .episode import Episode, _noise, _rng
+from .episode import Episode, _observe, _rng
 
 # The grid and observation model of every recorded scenario (docs/real-traffic.md). The recording's
 # 0.1 s step is kept (no resampling). The NGSIM tracks of the three shared files last 4.0 s
@@ -225,13 +224,7 @@ def make_recorded_episode(scenario: Any, seed: int) -> Episode:
     target[:i0] = veh.states[idx[0]]
     observer = np.asarray(scenario.observer.states(times), dtype=float)
 
-    o = scenario.spec.observation
-    oi = np.round(obs_times / dt).astype(int)
-    z = target[oi, :2] + _noise(rng, len(oi), o.position_sigma_m, o.gate_sigmas)
-    observations = tuple(
-        Observation(t_s=float(t), xy=(float(x), float(y)), sigma_m=o.position_sigma_m)
-        for t, (x, y) in zip(obs_times, z, strict=True)
-    )
+    observations = _observe(scenario, rng, target, obs_times)
     return Episode(
         scenario=scenario,
         seed=int(seed),
