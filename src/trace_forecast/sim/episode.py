@@ -104,12 +104,15 @@ def _rng(scenario: Any, seed: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), zlib.crc32(scenario.id.encode())])
 
 
-def _observation_times(scenario: Any, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Received observation times (snapped to the grid) and the update times M1..Mn [s]."""
+def _observation_times(
+    scenario: Any, rng: np.random.Generator, start_s: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Received observation times (snapped to the grid) and the update times M1..Mn [s], the
+    first observation ``first_time_s`` after ``start_s``."""
     o = scenario.spec.observation
     dt = scenario.dt_s
     need = o.n_updates + 1
-    t = o.first_time_s
+    t = start_s + o.first_time_s
     received: list[float] = []
     while len(received) < need:
         ts = round(t / dt) * dt

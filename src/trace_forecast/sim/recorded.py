@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from .episode import Episode, _observe, _rng
+from .episode import Episode, _observation_times, _observe, _rng
 
 # The grid and observation model of every recorded scenario (docs/real-traffic.md). The recording's
 # 0.1 s step is kept (no resampling). The NGSIM tracks of the three shared files last 4.0 s
@@ -162,21 +162,10 @@ def _schedule(
     scenario: Any, rng: np.random.Generator, start_s: float, end_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Received observation times and update times M1..Mn [s] with the last update ≤ ``end_s``."""
-    o = scenario.spec.observation
-    dt = scenario.dt_s
-    need = o.n_updates + 1
     for _ in range(_REDRAWS):
-        t = start_s + o.first_time_s
-        received: list[float] = []
-        while len(received) < need:
-            ts = round(t / dt) * dt
-            keep = rng.random() >= o.dropout_prob
-            if keep and (not received or ts > received[-1] + 1e-9):
-                received.append(ts)
-            t += rng.uniform(o.min_interval_s, o.max_interval_s)
-        if received[-1] <= end_s + 1e-9:
-            times = np.asarray(received)
-            return times, times[1:]
+        times, updates = _observation_times(scenario, rng, start_s)
+        if times[-1] <= end_s + 1e-9:
+            return times, updates
     raise ScenarioError(
         scenario.source or scenario.id,
         "observation",
