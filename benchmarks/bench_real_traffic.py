@@ -1,7 +1,8 @@
 """Forecasting recorded vehicles (CommonRoad / NGSIM files): hit rate, minADE, minFDE per method.
 
     python benchmarks/bench_real_traffic.py [--runs 2] [--methods cot,giot,...] [--truth-runs 0]
-        [--files A.xml,B.xml] [--out docs/img/real_traffic.json]
+        [--files A.xml,B.xml] [--out docs/results/real_traffic_methods.json]
+        [--src /path/to/other/tree/src] [--max-seconds 600] [--cache-dir DIR]
 
 For every file, run *i* (``0 .. runs-1``) forecasts the file's *i*-th eligible vehicle (the bench's
 rule, :func:`trace_forecast.sim.recorded.target_for_run`) with episode seed *i*; every method
@@ -13,29 +14,54 @@ It also measures the lattice's completeness on recorded traffic: for every (vehi
 whether the target's recorded future lies within ε of some Γ* member ("truth in Γ*"). With
 ``--truth-runs N`` (default: every eligible vehicle) this runs over the first N eligible vehicles
 of each file, Γ* only. One thread; prints a table per file and the pooled one, and the wall time.
+
+``--src DIR`` imports ``trace_forecast`` from another source tree (e.g. another worktree's
+``src``), so two versions are measured by the same script; the path used is printed.
+``--max-seconds S`` bounds the run: once S seconds have passed, no further vehicle is started
+(the one in progress finishes) and the tables say how many vehicles were measured.
+``--cache-dir DIR`` caches every Γ* there (default: none, every Γ* is enumerated afresh, as the
+bench does without a cache folder): a second run with the same folder skips the enumeration.
+Timing depends on the machine's load: the load average is printed at the start and the end.
 """
 
 from __future__ import annotations
-
-import os
-
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
 import json
 import logging
 import math
+import os
+import sys
 import time
 from pathlib import Path
 
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import numpy as np
 
-from trace_forecast.bench.episode import ground_truths, run_method_episode
-from trace_forecast.evaluate.metrics import hit
-from trace_forecast.scenario.registry import make_scenario
-from trace_forecast.sim.episode import make_episode
-from trace_forecast.sim.recorded import eligible_ids, scenario_for_run
+
+def _pre_option(flag: str) -> str | None:
+    """An option's value read before the package is imported (``--src`` decides which one)."""
+    for i, arg in enumerate(sys.argv):
+        if arg == flag and i + 1 < len(sys.argv):
+            return sys.argv[i + 1]
+        if arg.startswith(flag + "="):
+            return arg.split("=", 1)[1]
+    return None
+
+
+_SRC = _pre_option("--src")
+if _SRC:
+    sys.path.insert(0, str(os.path.abspath(_SRC)))
+
+# The package is imported after --src has put another tree first on the path.
+import trace_forecast  # noqa: E402
+from trace_forecast.bench.episode import ground_truths, run_method_episode  # noqa: E402
+from trace_forecast.evaluate.metrics import hit  # noqa: E402
+from trace_forecast.scenario.registry import make_scenario  # noqa: E402
+from trace_forecast.sim.episode import make_episode  # noqa: E402
+from trace_forecast.sim.recorded import eligible_ids, scenario_for_run  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "commonroad"
 FILES = ("USA_US101-4_1_T-1.xml", "USA_Peach-4_8_T-1.xml", "USA_Lanker-1_1_T-1.xml")
@@ -47,16 +73,25 @@ def _mean(v: list[float]) -> float:
     return float(np.mean(v)) if v else math.nan
 
 
-def truth_in_gt(path: str, n_vehicles: int | None) -> list[dict]:
+def _over(deadline: float | None) -> bool:
+    return deadline is not None and time.perf_counter() > deadline
+
+
+def truth_in_gt(
+    path: str, n_vehicles: int | None, deadline: float | None = None, cache_dir: str | None = None
+) -> list[dict]:
     """For the first ``n_vehicles`` eligible vehicles (all if None): per update, is the recorded
-    future within ε of Γ*, and the worst-waypoint distance to the closest member [m]."""
+    future within ε of Γ*, and the worst-waypoint distance to the closest member [m]. No vehicle
+    is started after ``deadline`` (a ``time.perf_counter()`` value)."""
     base = make_scenario(path)
     ids = eligible_ids(base)
     out = []
     for r, tid in enumerate(ids[:n_vehicles] if n_vehicles is not None else ids):
+        if _over(deadline):
+            break
         sc = scenario_for_run(base, r)
         ep = make_episode(sc, r)
-        for u, gt in enumerate(ground_truths(sc, ep)):
+        for u, gt in enumerate(ground_truths(sc, ep, cache_dir=cache_dir)):
             true = ep.true_future(u)
             g = gt.trajectories
             d = (
@@ -71,13 +106,22 @@ def truth_in_gt(path: str, n_vehicles: int | None) -> list[dict]:
     return out
 
 
-def forecast(path: str, runs: int, methods: tuple[str, ...]) -> list[dict]:
-    """Every method on runs ``0..runs-1`` of one file; the bench's rows."""
+def forecast(
+    path: str,
+    runs: int,
+    methods: tuple[str, ...],
+    deadline: float | None = None,
+    cache_dir: str | None = None,
+) -> list[dict]:
+    """Every method on runs ``0..runs-1`` of one file; the bench's rows (no run is started after
+    ``deadline``)."""
     base = make_scenario(path)
     rows = []
     for r in range(min(runs, len(eligible_ids(base)))):
+        if _over(deadline):
+            break
         sc = scenario_for_run(base, r)
-        gts = ground_truths(sc, make_episode(sc, r))
+        gts = ground_truths(sc, make_episode(sc, r), cache_dir=cache_dir)
         for m in methods:
             t = time.perf_counter()
             got = run_method_episode(path, m, r, gts=gts, target_id=sc.target_id).rows
@@ -117,19 +161,33 @@ def main() -> None:
     )
     p.add_argument("--files", default=",".join(str(DATA / f) for f in FILES))
     p.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
+    p.add_argument("--src", default=None, help="import trace_forecast from this source tree")
+    p.add_argument(
+        "--cache-dir", default=None, help="cache every Γ* in this folder (default: none)"
+    )
+    p.add_argument(
+        "--max-seconds", type=float, default=None, help="start no vehicle after this many seconds"
+    )
     a = p.parse_args()
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
+    print(
+        f"trace_forecast from {Path(trace_forecast.__file__).parent}; Γ* cache "
+        f"{a.cache_dir or 'none'}; load average "
+        f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on {os.cpu_count()} CPUs"
+    )
     logging.disable(logging.WARNING)  # the importer names its default target once per load
     methods = tuple(m for m in a.methods.split(",") if m)
     t_start = time.perf_counter()
+    deadline = None if a.max_seconds is None else t_start + a.max_seconds
     files = [f for f in a.files.split(",") if f]
     all_rows, all_truth = [], []
     for f in files:
         name = Path(f).name
         t = time.perf_counter()
-        rows = forecast(f, a.runs, methods) if a.runs > 0 else []
+        rows = forecast(f, a.runs, methods, deadline, a.cache_dir) if a.runs > 0 else []
         t_methods = time.perf_counter() - t
         t = time.perf_counter()
-        truth = truth_in_gt(f, a.truth_runs) if a.truth_runs != 0 else []
+        truth = truth_in_gt(f, a.truth_runs, deadline, a.cache_dir) if a.truth_runs != 0 else []
         t_truth = time.perf_counter() - t
         for r in rows:
             r["file"] = name
@@ -164,7 +222,12 @@ def main() -> None:
                 f"{lead} vs cv: hit {h_t:.2f} vs {h_c:.2f} ({'≥' if h_t >= h_c else '<'}), "
                 f"minADE {a_t:.2f} vs {a_c:.2f} m ({'≤' if a_t <= a_c else '>'})"
             )
-    print(f"\nwall time {time.perf_counter() - t_start:.0f} s (one thread; offline proposer)")
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
+    cut = " (stopped by --max-seconds)" if _over(deadline) else ""
+    print(
+        f"\nwall time {time.perf_counter() - t_start:.0f} s{cut} (one thread; offline proposer); "
+        f"load average now {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}"
+    )
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps({"rows": all_rows, "truth": all_truth}, default=float))

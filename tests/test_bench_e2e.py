@@ -7,7 +7,7 @@ import pytest
 
 from trace_forecast.bench.episode import ground_truths, run_method_episode
 from trace_forecast.bench.toolkit import default_toolkit
-from trace_forecast.errors import CheckpointError, MissingExtra
+from trace_forecast.errors import MissingExtra
 from trace_forecast.reasoning import METHODS
 
 TASKS = ("T1", "T2", "T3", "T4", "T5")
@@ -32,12 +32,16 @@ def shared(tk):
 @pytest.mark.parametrize("method", [*METHODS, "trace-nocritic"])
 @pytest.mark.parametrize("task", TASKS)
 def test_every_strategy_on_every_task(tk, shared, task, method):
+    # Only a missing optional extra (torch, for TRACE's critic) may skip. A shipped checkpoint
+    # that fails to load (CheckpointError: missing, tampered, mismatched) is a failure here.
     try:
         run = run_method_episode(
             task, method, 0, toolkit=tk, gts=shared[task], keep=True, n_updates=N_UPDATES
         )
-    except (CheckpointError, MissingExtra) as e:
-        pytest.skip(f"no shipped critic here: {e}")
+    except MissingExtra as e:
+        if method != "trace":
+            raise
+        pytest.skip(f"the critic extra is not installed: {e}")
     sc = tk.make_scenario(task)
     ev = sc.spec.evaluation
     assert [r["update"] for r in run.rows] == list(range(1, N_UPDATES + 1))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 from typer.testing import CliRunner
 
@@ -46,7 +47,8 @@ def test_propose_records_then_replays_without_the_server(
     assert len(lines) == 1 and FAKE_KEY not in tr.read_text()
 
     again = tmp_path / "again.json"
-    monkeypatch.delenv("TRACE_FORECAST_VLM_TRANSCRIPT")  # the replay itself records nothing
+    # --transcript travels in the command's RunContext: the environment is left as it was.
+    assert "TRACE_FORECAST_VLM_TRANSCRIPT" not in os.environ
     r = CliRunner().invoke(
         app, ["propose", "T3", "--vlm", f"replay:{tr}", "--k", "3", "-o", str(again), "--json"]
     )

@@ -14,6 +14,7 @@ import pytest
 import shapely
 
 from trace_forecast.errors import ScenarioError
+from trace_forecast.scenario import commonroad
 from trace_forecast.scenario.commonroad import load_commonroad
 from trace_forecast.scenario.commonroad.reader import read_commonroad
 from trace_forecast.scenario.commonroad.roadmap import MapTolerance, lanelet_polygon, navigable_road
@@ -91,6 +92,7 @@ def test_reader_agrees_with_commonroad_io(path):
 
 
 def test_import_builds_a_road_scenario(caplog):
+    commonroad._ANNOUNCED.clear()  # the choice is named once per file and process
     with caplog.at_level(logging.WARNING, logger="trace_forecast.scenario.commonroad"):
         sc = make_scenario(str(US101))  # dispatch on the suffix
     assert sc.domain == "road"
@@ -108,6 +110,16 @@ def test_import_builds_a_road_scenario(caplog):
     assert sc.dt_s == pytest.approx(0.1)
     # The observer is the planning problem's ego, heading for the goal region's centre.
     np.testing.assert_allclose(sc.observer.waypoints, [[0.0, 0.0], [17.836, -17.2178]])
+
+
+def test_the_default_choice_is_named_once(caplog):
+    """The bench and the CLI load one file several times: the default target is named once."""
+    commonroad._ANNOUNCED.clear()
+    with caplog.at_level(logging.WARNING, logger="trace_forecast.scenario.commonroad"):
+        for _ in range(3):
+            assert load_commonroad(US101).target_id == 427
+        load_commonroad(US101, target_id=381)  # no default taken: nothing to say
+    assert caplog.text.count("chosen by default") == 1
 
 
 def test_target_and_observer_options():

@@ -39,7 +39,8 @@ def _terms(sc, traj, t0=0.0):
 
 
 def _world(sc):
-    wm = pytest.importorskip("trace_forecast.world.model")
+    from trace_forecast.world import model as wm
+
     return wm.WorldModel(sc)
 
 
@@ -136,7 +137,6 @@ def test_batch_spread_closed_form_and_coinciding_parents():
 
 @pytest.mark.parametrize("task", ["T2", "T4"])
 def test_surrogate_mostly_agrees_with_checker_on_builtin_parents(task):
-    pytest.importorskip("trace_forecast.world.model")
     from trace_forecast import make_scenario
     from trace_forecast.critic.data import variant_data
 

@@ -40,7 +40,8 @@ def test_counterfactual_shapes_start_and_kinematics():
 
 
 def test_counterfactuals_pass_the_exact_kinematic_check():
-    wm = pytest.importorskip("trace_forecast.world.model")
+    from trace_forecast.world import model as wm
+
     sc = toy_scenario("road")
     vd = variant_data(sc, "r", np.random.default_rng(1), n_eps=1, per_start=4)
     cf = CounterfactualCritic(TINY).counterfactuals(sc, vd.parents[:8], 0.0)
@@ -134,8 +135,6 @@ def test_resume_continues_exactly(tmp_path):
 
 
 def test_cli_train_and_eval(tmp_path):
-    pytest.importorskip("trace_forecast.world.model")
-    pytest.importorskip("trace_forecast.evaluate.groundtruth")
     from typer.testing import CliRunner
 
     from trace_forecast.cli.main import app
@@ -237,11 +236,11 @@ def test_screened_backtracking_halves_only_the_offsets_the_screen_rejects():
 
 
 def test_backtracking_raises_the_shipped_critics_acceptance_on_t5():
-    wm_mod = pytest.importorskip("trace_forecast.world.model")
     from trace_forecast import make_scenario
     from trace_forecast.critic.data import offline_parents
     from trace_forecast.propose.backends.offline import OfflineProposer
     from trace_forecast.sim.episode import make_episode
+    from trace_forecast.world import model as wm_mod
 
     sc = make_scenario("T5")
     wm = wm_mod.WorldModel(sc)

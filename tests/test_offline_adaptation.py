@@ -12,8 +12,7 @@ from trace_forecast.core import FeedbackExample, FeedbackMemory
 from trace_forecast.propose.backends.offline import OfflineProposer
 from trace_forecast.scenario.registry import make_scenario
 from trace_forecast.sim.episode import make_episode
-
-world = pytest.importorskip("trace_forecast.world.model")
+from trace_forecast.world import model as world
 
 
 def _curve(task: str, seeds=(0, 1, 2, 3), updates=(0, 2), rounds: int = 5, k: int = 8):

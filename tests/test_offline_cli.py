@@ -4,11 +4,7 @@ from __future__ import annotations
 
 import json
 
-import pytest
 from typer.testing import CliRunner
-
-pytest.importorskip("trace_forecast.world.model")
-pytest.importorskip("trace_forecast.propose.registry")
 
 from trace_forecast.cli.main import app
 

@@ -195,7 +195,7 @@ def test_kernel_is_one_on_itself_and_decays():
 
 def test_never_imports_the_world_model_or_ground_truth():
     root = Path(__file__).resolve().parents[1] / "src" / "trace_forecast" / "propose"
-    for f in (root / "backends" / "offline.py", root / "manoeuvres.py"):
+    for f in (*sorted((root / "backends" / "offline").glob("*.py")), root / "manoeuvres.py"):
         tree = ast.parse(f.read_text())
         names = []
         for node in ast.walk(tree):

@@ -10,9 +10,8 @@ import pytest
 from trace_forecast.propose.parse import parse_answer, parse_for_request
 from trace_forecast.propose.realise import realise
 from trace_forecast.sim.kinematics import rollout
+from trace_forecast.world import model as world_model
 from vlm_servers import make_request
-
-world_model = pytest.importorskip("trace_forecast.world.model")
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ import itertools
 import json
 
 import numpy as np
-import pytest
 
 import vlm_servers
 from trace_forecast.propose import make_proposer
@@ -53,8 +52,8 @@ def _answers():
 
 
 def test_tot_update_survives_every_kind_of_bad_answer(vlm_server, fake_key, tmp_path):
-    world_mod = pytest.importorskip("trace_forecast.world")
-    reasoning = pytest.importorskip("trace_forecast.reasoning.registry")
+    import trace_forecast.world as world_mod
+    from trace_forecast.reasoning import registry as reasoning
     from trace_forecast.reasoning.base import UpdateContext
 
     kinds, make = _answers()

@@ -14,11 +14,12 @@ from trace_forecast.world.traffic import MIN_STEPS, judge_traffic
 DATA = Path(__file__).parent / "data" / "commonroad"
 FILES = sorted(DATA.glob("*.xml"))
 # Rejections after smoothing, each explained in docs/real-traffic.md ("Rejections"): a recorded
-# NGSIM queue whose boxes overlap (a data defect) and a left turn outside every lanelet of its
-# direction (a map defect).
+# NGSIM queue whose boxes overlap (a data defect). Peachtree 605's left turn through the box,
+# rejected as road.wrong_way before junction lanelets were undirected, is accepted
+# (tests/test_junction_lanes.py).
 EXPECTED_REJECTED = {
     "USA_Lanker-1_1_T-1.xml": {1247: "sep.agent", 1266: "sep.agent"},
-    "USA_Peach-4_8_T-1.xml": {605: "road.wrong_way"},
+    "USA_Peach-4_8_T-1.xml": {},
     "USA_US101-4_1_T-1.xml": {},
 }
 
@@ -61,11 +62,11 @@ def test_cli_json_table_and_plot(tmp_path):
     d = json.loads(res.stdout)
     assert d["file"] == path.name and len(d["vehicles"]) == 9
     png = tmp_path / "worst.png"
-    res = subprocess.run(
-        [*base, str(path), "--plot", str(png)], capture_output=True, text=True, timeout=600
+    res = subprocess.run(  # raw tracks: the noise gives rejections to list and draw
+        [*base, str(path), "--raw", "--plot", str(png)], capture_output=True, text=True, timeout=600
     )
     assert res.returncode == 0, res.stderr
-    assert "605" in res.stdout and "road.wrong_way" in res.stdout and "accepted" in res.stdout
+    assert "605" in res.stdout and "kin.heading" in res.stdout and "accepted" in res.stdout
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     res = subprocess.run([*base, str(tmp_path / "x.yaml")], capture_output=True, text=True)
     assert res.returncode == 3 and "CommonRoad" in res.stderr and "Traceback" not in res.stderr

@@ -251,14 +251,14 @@ def test_tap_changes_nothing_in_the_run():
     ]
 
 
-def test_bench_records_the_chosen_run(tmp_path, monkeypatch):
+def test_bench_records_the_chosen_run(tmp_path):
+    from trace_forecast.bench.context import RunContext
     from trace_forecast.bench.runner import BenchConfig, run_bench
     from trace_forecast.bench.store import ResultStore
-    from trace_forecast.viz.recording import RECORD_ENV, request_recording
+    from trace_forecast.viz.recording import request_recording
 
-    monkeypatch.delenv(RECORD_ENV, raising=False)
     sid = make_scenario(TASK).id
-    request_recording(sid, "trace", 1, mcap=tmp_path / "b.mcap")
+    context = RunContext(record=request_recording(sid, "trace", 1, mcap=tmp_path / "b.mcap"))
     cfg = BenchConfig(
         tasks=(TASK,),
         methods=("cv", "trace"),
@@ -268,10 +268,7 @@ def test_bench_records_the_chosen_run(tmp_path, monkeypatch):
         out=str(tmp_path / "bench"),
         figures=False,
     )
-    try:
-        run_bench(cfg, progress=False, report=False)
-    finally:
-        monkeypatch.delenv(RECORD_ENV)
+    run_bench(cfg, progress=False, report=False, context=context)
     msgs, _ = read_mcap(tmp_path / "b.mcap")
     rows = [
         r

@@ -5,9 +5,8 @@ from __future__ import annotations
 import pytest
 
 from trace_forecast.scenario.registry import builtin_ids, make_scenario
+from trace_forecast.sim import episode
 from trace_forecast.world import WorldModel
-
-episode = pytest.importorskip("trace_forecast.sim.episode")
 
 
 @pytest.mark.parametrize("sid", builtin_ids())

@@ -128,19 +128,32 @@ class Usage:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FeedbackExample:
     """One example in the feedback memory, shown to the generator in the next round.
 
     ``kind``: ``feasible`` (accepted hypothesis), ``rejected`` (implausible, with ``reasons``), or
     ``edge_case`` (a counterfactual the critic found and the world model accepted, which the
     generator had missed).
+
+    Compared by identity (``eq=False``): a generated ``==`` would compare the trajectory arrays
+    elementwise and raise on truth-testing; use :meth:`same_content` to compare contents.
     """
 
     kind: str
     trajectory: np.ndarray  # (T, 4)
     reasons: tuple[str, ...] = ()
     note: str = ""
+
+    def same_content(self, other: FeedbackExample) -> bool:
+        """True when both have the same kind, reasons, note and trajectory (shape and values)."""
+        a, b = np.asarray(self.trajectory), np.asarray(other.trajectory)
+        return (
+            (self.kind, tuple(self.reasons), self.note)
+            == (other.kind, tuple(other.reasons), other.note)
+            and a.shape == b.shape
+            and bool(np.array_equal(a, b))
+        )
 
 
 @dataclass
@@ -151,10 +164,11 @@ class FeedbackMemory:
     max_per_kind: int = 8
 
     def add(self, ex: FeedbackExample) -> None:
+        """Append ``ex``; past ``max_per_kind`` examples of its kind the oldest of them goes."""
         self.examples.append(ex)
-        same = [e for e in self.examples if e.kind == ex.kind]
+        same = [i for i, e in enumerate(self.examples) if e.kind == ex.kind]
         if len(same) > self.max_per_kind:
-            self.examples.remove(same[0])
+            del self.examples[same[0]]  # by position: never by ``==`` on examples
 
     def of_kind(self, kind: str) -> list[FeedbackExample]:
         return [e for e in self.examples if e.kind == kind]
@@ -205,6 +219,13 @@ class Proposal:
         usage: calls, tokens, latency.
         proposer: name of the proposer, e.g. ``offline`` or ``openai:gpt-4o``.
         dropped: reason code → how many proposed trajectories were unusable.
+        controls: ``(K, horizon_steps, 2)`` [acceleration m/s², curvature 1/m] per step, the
+            controls of :attr:`trajectories` under the one kinematic model
+            (:mod:`trace_forecast.kinematics`, ``invert``); rolled out from
+            ``trajectories[:, 0]`` under limits they respect they reproduce the trajectories (an
+            infeasible proposal's exceed the limits, which ``rollout`` would clip). Filled by the offline proposer and the VLM parse path
+            (by inversion of the followed sketch); None (another proposer) means "invert on
+            demand": :meth:`controls_or_inverted`.
     """
 
     trajectories: np.ndarray
@@ -212,6 +233,18 @@ class Proposal:
     usage: Usage
     proposer: str
     dropped: dict[str, int] = field(default_factory=dict)
+    controls: np.ndarray | None = None
+
+    def controls_or_inverted(self, dt_s: float) -> np.ndarray:
+        """``(K, horizon_steps, 2)`` [acceleration m/s², curvature 1/m]: :attr:`controls`, or
+        where a proposer left it None the inversion of :attr:`trajectories`
+        (:func:`trace_forecast.kinematics.invert`, the same values a filled field holds)."""
+        if self.controls is not None:
+            return self.controls
+        from .kinematics import invert
+
+        t = np.asarray(self.trajectories, float)
+        return invert(t, dt_s) if t.ndim == 3 else np.empty((0, 0, 2))
 
 
 @runtime_checkable

@@ -1,13 +1,15 @@
 """One episode of one method: updates M1..M5, each forecast scored against the shared Γ*.
 
 The strategy sees only the :class:`~trace_forecast.reasoning.base.UpdateContext` (estimate, observer,
-observations). Γ* and the true future are used here, after the strategy has answered, to score it.
+observations). Γ* and the true future are used after the strategy has answered, to score it
+(:mod:`.scoring`). What every method of one (task, run) shares — scenario, episode, world model, Γ*,
+legal starts — is built once as an :class:`EpisodeInputs` (:func:`episode_inputs`) and handed to
+each method's :func:`run_method`.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import zlib
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,12 +24,35 @@ from ..propose.failures import (
     failure_columns,
 )
 from ..reasoning.base import UpdateContext, UpdateResult
-from ..reasoning.registry import GENERATOR_METHODS, make_strategy
+from ..reasoning.registry import make_strategy, needs_critic, needs_proposer
+from ..sim.episode import UpdateIndex
+from .context import RunContext
+from .scoring import (  # re-exported: the public names of this module before the split
+    CURVE_NS,
+    SharedGT,
+    coverage_curve,
+    curve_sizes,
+    prefix_order,
+    score,
+)
 from .toolkit import Toolkit, resolve_toolkit
 
-# The output sizes n of the coverage-vs-N curve (columns ``coverage_at_n`` / ``oracle_at_n``); each
-# is capped at the task's budget N: the value at n is the one at min(n, N) outputs.
-CURVE_NS: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64, 128)
+__all__ = [
+    "COLUMNS",
+    "CURVE_NS",
+    "EpisodeInputs",
+    "SharedGT",
+    "coverage_curve",
+    "curve_sizes",
+    "episode_contexts",
+    "episode_inputs",
+    "ground_truths",
+    "prefix_order",
+    "run_method",
+    "run_method_episode",
+    "score",
+    "stable_seed",
+]
 
 # The columns of results.csv, in order (DESIGN.md's public contract first; the curve last).
 COLUMNS: tuple[str, ...] = (
@@ -105,6 +130,40 @@ def _n(episode: Any, n_updates: int | None) -> int:
     return n if n_updates is None else min(n, int(n_updates))
 
 
+def _updates(episode: Any, n_updates: int | None = None) -> tuple[UpdateIndex, ...]:
+    """The first ``n_updates`` updates (default all), M1 first. Only ``update_times_s`` of the
+    episode is read: any object with the Episode's methods will do (tests hand in fakes)."""
+    return tuple(UpdateIndex(j) for j in range(_n(episode, n_updates)))
+
+
+def _legal_starts(sc: Any, episode: Any, n: int, world: Any) -> tuple[Any, ...]:
+    """The start of updates M1..Mn: each estimate moved to the nearest legal position inside the
+    observation gate (``observe.estimate.legal_start``, judged by ``world``)."""
+    from ..observe.estimate import legal_start
+
+    return tuple(
+        legal_start(sc, episode.estimate(u.zero_based), world) for u in _updates(episode, n)
+    )
+
+
+def _contexts(sc: Any, episode: Any, starts: tuple[Any, ...], seed: int) -> list[UpdateContext]:
+    out = []
+    for u, est in zip(_updates(episode, len(starts)), starts, strict=True):
+        t0 = float(est.t_s)
+        obs = tuple(o for o in episode.observations if o.t_s <= t0 + 1e-9)
+        out.append(
+            UpdateContext(
+                scenario=sc,
+                estimate=est,
+                observer_state=np.asarray(sc.observer.states(t0), float),
+                observations=obs,
+                update_index=u.number,  # UpdateContext counts M1..M5 (base.py)
+                seed=seed,
+            )
+        )
+    return out
+
+
 def episode_contexts(
     sc: Any, episode: Any, seed: int, n_updates: int | None = None, world: Any = None
 ) -> list[UpdateContext]:
@@ -115,44 +174,7 @@ def episode_contexts(
     position inside the observation gate (``observe.estimate.legal_start``, judged by ``world``,
     default the scenario's world model), which is where Γ*'s roots start too (docs/protocol.md).
     """
-    from ..observe.estimate import legal_start
-
-    out = []
-    # The episode counts updates from 0 (0 is M1); rows and contexts say M1..M5 (1-based).
-    for j in range(_n(episode, n_updates)):
-        i = j + 1
-        est = legal_start(sc, episode.estimate(j), world)
-        t0 = float(est.t_s)
-        obs = tuple(o for o in episode.observations if o.t_s <= t0 + 1e-9)
-        out.append(
-            UpdateContext(
-                scenario=sc,
-                estimate=est,
-                observer_state=np.asarray(sc.observer.states(t0), float),
-                observations=obs,
-                update_index=i,
-                seed=seed,
-            )
-        )
-    return out
-
-
-@dataclass(frozen=True)
-class SharedGT:
-    """Γ* of one update with what every method's score shares: ε, size, oracle@N (computed once)."""
-
-    gt: Any
-    trajectories: np.ndarray
-    epsilon_m: float
-    seconds: float
-    oracle_coverage: float
-    # oracle@n for n in CURVE_NS, each capped at N (from the same greedy run as oracle_coverage).
-    oracle_curve: tuple[float, ...] = ()
-
-
-def curve_sizes(n_out: int) -> list[int]:
-    """``CURVE_NS`` capped at the output budget N: the number of outputs each curve column uses."""
-    return [min(n, int(n_out)) for n in CURVE_NS]
+    return _contexts(sc, episode, _legal_starts(sc, episode, _n(episode, n_updates), world), seed)
 
 
 def ground_truths(
@@ -166,8 +188,8 @@ def ground_truths(
     tk = resolve_toolkit(toolkit)
     n = int(sc.spec.evaluation.n_hypotheses)
     out = []
-    for j in range(_n(episode, n_updates)):
-        gt = tk.ground_truth(sc, episode.estimate(j), cache_dir)
+    for u in _updates(episode, n_updates):
+        gt = tk.ground_truth(sc, episode.estimate(u.zero_based), cache_dir)
         g = np.asarray(gt.trajectories, float)
         eps = float(gt.epsilon_m)
         # One greedy run gives oracle@n for every n (its picks for N start with its picks for n < N),
@@ -178,6 +200,86 @@ def ground_truths(
         curve = tuple(at[k] for k in curve_sizes(n))
         out.append(SharedGT(gt, g, eps, float(getattr(gt, "seconds", math.nan)), at[n], curve))
     return out
+
+
+@dataclass(frozen=True, eq=False)  # arrays inside (Γ*, the episode): identity is equality
+class EpisodeInputs:
+    """What every method's run on one (task, run) shares, built once by :func:`episode_inputs`.
+
+    Attributes:
+        task: the task as given (rows' ``task`` column and the proposer's and contexts' seeds
+            are derived from it; the bench gives the canonical id).
+        run: the run index, the episode's seed.
+        scenario: the scenario of this run (a recorded file's: with its target vehicle set).
+        episode: the seeded episode.
+        world: the world model every method's outputs are judged by; the legal starts were
+            judged by it too.
+        ground_truths: the shared Γ* of each scored update (its length is the number of updates).
+        starts: the legal start estimate of each scored update (``observe.estimate.legal_start``).
+        toolkit: the stages that built all this.
+    """
+
+    task: str
+    run: int
+    scenario: Any
+    episode: Any
+    world: Any
+    ground_truths: tuple[SharedGT, ...]
+    starts: tuple[Any, ...]
+    toolkit: Toolkit
+
+    @property
+    def updates(self) -> tuple[UpdateIndex, ...]:
+        """The scored updates, M1 first."""
+        return _updates(self.episode, len(self.ground_truths))
+
+    def contexts(self, method: str) -> list[UpdateContext]:
+        """What ``method`` is given at each update (its seed derived from task, method, run)."""
+        return _contexts(
+            self.scenario, self.episode, self.starts, stable_seed(self.task, method, self.run)
+        )
+
+
+def episode_inputs(
+    task: str,
+    run: int,
+    *,
+    toolkit: Toolkit | str | None = None,
+    scenario: Any = None,
+    episode: Any = None,
+    gts: list[SharedGT] | tuple[SharedGT, ...] | None = None,
+    cache_dir: Any = None,
+    n_updates: int | None = None,
+    target_id: int | None = None,
+) -> EpisodeInputs:
+    """Build the :class:`EpisodeInputs` of one (task, run): scenario, episode, world model, Γ*.
+
+    Args:
+        task: scenario id or path.
+        run: the run index; the episode seed.
+        toolkit: the stages (default: the real ones).
+        scenario: the scenario if already loaded (else ``make_scenario(task)``, with a recorded
+            file's target chosen as in :func:`~trace_forecast.sim.recorded.scenario_for_run`).
+        episode: the scenario's episode ``run`` if already made (else made here).
+        gts: Γ* per update if already computed (else computed here, through ``cache_dir``).
+        n_updates: only the first updates (short test episodes); default all (M1..M5).
+        target_id: a recorded file's target vehicle; default its ``run``-th eligible vehicle.
+    """
+    from ..sim.recorded import scenario_for_run
+
+    tk = resolve_toolkit(toolkit)
+    sc = scenario
+    if sc is None:
+        sc = scenario_for_run(tk.make_scenario(task), run, target_id)
+    episode = episode if episode is not None else tk.make_episode(sc, run)
+    world = tk.world_model(sc)
+    gts = (
+        tuple(gts)
+        if gts is not None
+        else tuple(ground_truths(sc, episode, tk, cache_dir, n_updates))
+    )
+    starts = _legal_starts(sc, episode, len(gts), world)
+    return EpisodeInputs(str(task), int(run), sc, episode, world, gts, starts, tk)
 
 
 def run_method_episode(
@@ -194,12 +296,14 @@ def run_method_episode(
     strategy_kw: dict[str, Any] | None = None,
     n_updates: int | None = None,
     target_id: int | None = None,
+    inputs: EpisodeInputs | None = None,
+    context: RunContext | None = None,
 ) -> EpisodeRun:
     """Run ``method`` on one seeded episode of ``task`` (seed = ``run``) and score every update.
 
     Args:
         task: scenario id or path.
-        method: a strategy name (:data:`~trace_forecast.reasoning.registry.METHODS`).
+        method: a strategy name (:func:`~trace_forecast.reasoning.registry.all_methods`).
         run: the run index; the episode seed.
         vlm: the proposer spec for generator methods (``offline``, ``openai:MODEL``, ...).
         base_url: an OpenAI-compatible endpoint for the proposer.
@@ -210,26 +314,63 @@ def run_method_episode(
         n_updates: only the first updates (short test episodes); default all (M1..M5).
         target_id: a recorded file's target vehicle; default its ``run``-th eligible vehicle
             (:func:`~trace_forecast.sim.recorded.scenario_for_run`; ignored for other tasks).
+        inputs: the (task, run)'s :class:`EpisodeInputs` if already built (then ``task``,
+            ``run``, ``toolkit``, ``gts``, ``cache_dir``, ``n_updates``, ``target_id`` are not
+            used): what a caller running several methods on one episode passes.
+        context: the invocation's :class:`~.context.RunContext` (proposer settings, recording).
     """
-    from ..sim.recorded import scenario_for_run
-
-    tk = resolve_toolkit(toolkit)
-    sc = scenario_for_run(tk.make_scenario(task), run, target_id)
-    episode = tk.make_episode(sc, run)
-    world = tk.world_model(sc)
-    uses_gen = method in GENERATOR_METHODS
-    proposer = (
-        tk.make_proposer(vlm, base_url, stable_seed(task, run, "proposer")) if uses_gen else None
+    if inputs is None:
+        inputs = episode_inputs(
+            task,
+            run,
+            toolkit=toolkit,
+            gts=gts,
+            cache_dir=cache_dir,
+            n_updates=n_updates,
+            target_id=target_id,
+        )
+    return run_method(
+        inputs,
+        method,
+        vlm=vlm,
+        base_url=base_url,
+        keep=keep,
+        strategy_kw=strategy_kw,
+        context=context,
     )
+
+
+def run_method(
+    inputs: EpisodeInputs,
+    method: str,
+    *,
+    vlm: str = "offline",
+    base_url: str | None = None,
+    keep: bool = False,
+    strategy_kw: dict[str, Any] | None = None,
+    context: RunContext | None = None,
+) -> EpisodeRun:
+    """Run ``method`` on the episode of ``inputs`` and score every update against its Γ*
+    (see :func:`run_method_episode` for the arguments)."""
+    tk, sc, run = inputs.toolkit, inputs.scenario, inputs.run
+    uses_gen = needs_proposer(method)
+    proposer = None
+    if uses_gen:
+        seed = stable_seed(inputs.task, run, "proposer")
+        # Only a context that sets proposer options is passed: a toolkit's make_proposer need not
+        # take one (the Toolkit contract, test fakes).
+        kw = {"context": context} if context is not None and context.proposer_kwargs() else {}
+        proposer = tk.make_proposer(vlm, base_url, seed, **kw)
     # Failed generator calls are counted per update: one whose every call failed is a failed
     # update (propose.failures), not a coverage of 0 from a working method.
     watch = proposer = WatchedProposer(proposer) if proposer is not None else None
-    critic = _critic(tk) if method == "trace" else None
+    critic = _critic(tk) if needs_critic(method) else None
+    world = inputs.world
     req = None
-    if os.environ.get("TRACE_FORECAST_RECORD"):  # bench --record (viz.recording)
+    if context is not None and context.record is not None:  # bench --record (viz.recording)
         from ..viz.recording import recording_request
 
-        req = recording_request(sc.id, method, int(run))
+        req = recording_request(sc.id, method, int(run), context)
         keep = keep or req is not None
     tap = None
     if keep:  # keep the tree too: the tap copies every batch F judges (viz.recording.Tap)
@@ -241,21 +382,19 @@ def run_method_episode(
         method, world=world, proposer=proposer, critic=critic, **(strategy_kw or {})
     )
     strat.reset()
-    gts = gts if gts is not None else ground_truths(sc, episode, tk, cache_dir, n_updates)
+    gts = inputs.ground_truths
     n_out = int(sc.spec.evaluation.n_hypotheses)
     # Rows name the proposer by its spec (what a user passes to --vlm), "none" for model-based.
     proposer_name = vlm if uses_gen else "none"
-    out = EpisodeRun(rows=[], episode=episode if keep else None)
-    # A world of its own for the start: the tapped one would record the check as a method's batch.
-    ctx_seed = stable_seed(task, method, run)
-    ctxs = episode_contexts(sc, episode, ctx_seed, len(gts), tk.world_model(sc))
-    for ctx, gt in zip(ctxs, gts, strict=True):
+    out = EpisodeRun(rows=[], episode=inputs.episode if keep else None)
+    ctxs = inputs.contexts(method)
+    for u, ctx, gt in zip(inputs.updates, ctxs, gts, strict=True):
         res, failures = _watched_update(strat, ctx, watch)
-        row = score(tk, sc, episode, ctx, res, gt, n_out)
+        row = score(tk, sc, inputs.episode, ctx, res, gt, n_out, update=u)
         row.update(failure_columns(failures))
         if failures is not None and failures.all_failed:  # not a measurement of the method
             row.update(dict.fromkeys(FAILED_NAN, math.nan))
-        row.update(task=str(task), method=strat.name, proposer=proposer_name, run=int(run))
+        row.update(task=inputs.task, method=strat.name, proposer=proposer_name, run=int(run))
         row["target_id"] = (
             getattr(sc, "target_id", None) if getattr(sc, "recording", None) else None
         )
@@ -303,98 +442,3 @@ def _watched_update(
 def _empty_result(ctx: UpdateContext) -> UpdateResult:
     t = ctx.scenario.n_steps + 1
     return UpdateResult(np.empty((0, t, 4)), np.zeros(0, bool))
-
-
-def score(
-    tk: Toolkit,
-    sc: Any,
-    episode: Any,
-    ctx: UpdateContext,
-    res: UpdateResult,
-    gt: SharedGT,
-    n_out: int,
-) -> dict[str, Any]:
-    """The per-update metrics of one method's answer (Γ* and the truth enter only here)."""
-    m = tk.metrics
-    eps = float(gt.epsilon_m)
-    g = np.asarray(gt.trajectories, float)
-    hyps, feas = res.hypotheses, res.feasible
-    cov = m.coverage(g, hyps, eps, feas) if len(hyps) else 0.0
-    orc = gt.oracle_coverage
-    true = np.asarray(episode.true_future(ctx.update_index - 1), float)
-    good = hyps[feas]
-    hit = bool(m.hit(true, good, eps)) if len(good) else False
-    ade, fde = m.min_ade_fde(true, good) if len(good) else (math.nan, math.nan)
-    ex = res.extra
-    curve = coverage_curve(m, g, hyps, feas, eps, curve_sizes(n_out))
-    row_curve = {f"coverage_at_{k}": v for k, v in zip(CURVE_NS, curve, strict=True)}
-    row_curve.update(
-        {f"oracle_at_{k}": float(v) for k, v in zip(CURVE_NS, gt.oracle_curve, strict=False)}
-    )
-    return row_curve | {
-        "update": ctx.update_index,
-        "coverage": float(cov),
-        "oracle_coverage": float(orc),
-        "coverage_over_oracle": float(cov / orc) if orc > 0 else math.nan,
-        "invalid_fraction": res.invalid_fraction,
-        "generator_valid": res.generator_valid,
-        "hit": int(hit),
-        "min_ade_m": float(ade),
-        "min_fde_m": float(fde),
-        "calls": res.calls,
-        "tokens": res.tokens,
-        "seconds": res.wall_s,
-        "own_seconds": res.own_s,
-        "generated": res.generated,
-        "rejected": res.rejected,
-        "n_out": len(hyps),
-        "n_feasible_out": int(feas.sum()),
-        "gt_size": len(g),
-        "epsilon_m": eps,
-        "gt_seconds": gt.seconds,
-        "t0_s": ctx.t0_s,
-        "edge_cases": ex.get("edge_cases"),
-        "pruned": ex.get("pruned"),
-        "seeds": ex.get("seeds"),
-    }
-
-
-def prefix_order(hyps: np.ndarray, feasible: np.ndarray) -> np.ndarray:
-    """Indices of the feasible outputs in the order the coverage-vs-N prefixes take them.
-
-    Farthest-point sampling on the max-waypoint distance, seeded with the first feasible output:
-    the order :func:`~trace_forecast.reasoning.selection.select_n` gives when it cuts more than N
-    feasible candidates to N (FPS of an FPS-chosen subset, seeded alike, picks it in the same order).
-    When a method had at most N feasible candidates select_n keeps them in the strategy's own order,
-    so they are ordered here by the same rule: every method's prefix means the same thing.
-    """
-    from ..reasoning.selection import farthest_point
-
-    pos = np.flatnonzero(np.asarray(feasible, bool))
-    if len(pos) <= 1:
-        return pos
-    # farthest_point returns arange when asked for all members; ask for all but one, add the last.
-    head = farthest_point(hyps[pos], len(pos) - 1)
-    last = np.setdiff1d(np.arange(len(pos)), head)
-    return pos[np.concatenate([head, last])]
-
-
-def coverage_curve(
-    metrics: Any,
-    gt_traj: np.ndarray,
-    hyps: np.ndarray,
-    feasible: np.ndarray,
-    epsilon_m: float,
-    sizes: list[int],
-) -> list[float]:
-    """Coverage of Γ* by the first n feasible outputs (in :func:`prefix_order`) for each n in sizes.
-
-    One scan for all n: for every Γ* member the smallest prefix rank of a hypothesis within ε; the
-    coverage at n is the share of members whose rank is < n (the exact criterion of ``coverage``).
-    """
-    order = prefix_order(hyps, feasible) if len(hyps) else np.zeros(0, int)
-    if len(gt_traj) == 0 or len(order) == 0:
-        return [0.0 for _ in sizes]
-    first = np.asarray(metrics.first_cover_index(gt_traj, hyps[order], epsilon_m))
-    first = np.where(first < 0, np.iinfo(np.int64).max, first)
-    return [float(np.mean(first < k)) for k in sizes]

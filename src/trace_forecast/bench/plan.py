@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from ..errors import InputError
-from ..reasoning.registry import GENERATOR_METHODS
+from ..reasoning.registry import needs_critic, needs_proposer
 from .toolkit import DEFAULT_TOOLKIT, resolve_toolkit
 
 
@@ -128,7 +128,7 @@ def check_proposer(spec: str, where: str = "--vlm") -> str:
 
 def proposer_key(vlm: str, method: str) -> str:
     """The proposer a method's rows are stored under (``none`` for model-based methods)."""
-    return vlm if method in GENERATOR_METHODS else "none"
+    return vlm if needs_proposer(method) else "none"
 
 
 def shipped_critic_sha() -> str | None:
@@ -148,10 +148,10 @@ def identity(cfg: Any, method: str, task: TaskRef, critic_sha: str | None) -> di
         "toolkit": cfg.toolkit,
         "updates": cfg.updates,
     }
-    if method in GENERATOR_METHODS:
+    if needs_proposer(method):
         # Hashed: an endpoint may carry credentials in its userinfo or query.
         ident["base_url_sha256"] = _sha(cfg.base_url) if cfg.base_url else None
-    if method == "trace":
+    if needs_critic(method):
         ident["critic_weights_sha256"] = critic_sha
     return ident
 
@@ -164,7 +164,9 @@ def make_plan(cfg: Any, tasks: tuple[TaskRef, ...] | None = None) -> BenchPlan:
     """The keys a bench configuration asks for (tasks resolved and validated here)."""
     refs = tasks if tasks is not None else resolve_tasks(cfg.tasks, cfg.toolkit)
     critic = (
-        shipped_critic_sha() if cfg.toolkit == DEFAULT_TOOLKIT and "trace" in cfg.methods else None
+        shipped_critic_sha()
+        if cfg.toolkit == DEFAULT_TOOLKIT and any(needs_critic(m) for m in cfg.methods)
+        else None
     )
     idents = {(t.key, m): identity(cfg, m, t, critic) for t in refs for m in cfg.methods}
     keys = tuple(

@@ -124,9 +124,16 @@ def fig3(rows: list[dict[str, Any]], methods: tuple[str, ...], path: Path) -> No
         ax.set_title(t)
         ax.set_xlabel("update")
         ax.set_xticks(sorted({r["update"] for r in gen}))
-    axes[0][0].set_ylabel("generator-only valid count")
+    _finish(fig, axes, "generator-only valid count", provenance(gen), "(mean over runs)", path)
+
+
+def _finish(fig: Any, axes: Any, ylabel: str, head: str, what: str, path: Path) -> None:
+    """A row of panels' common end: y label, legend, the provenance line as title, saved, closed."""
+    import matplotlib.pyplot as plt
+
+    axes[0][0].set_ylabel(ylabel)
     axes[0][-1].legend(fontsize=7)
-    fig.suptitle(provenance(gen).replace("`", "") + " (mean over runs)", fontsize=8)
+    fig.suptitle(f"{head.replace('`', '')} {what}", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -136,7 +143,8 @@ def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] | None = None, update: int
     """Each method's hypotheses on T2 and T5 (run 0, update M2) rendered by viz; False if impossible.
 
     ``tasks``: the scenarios to show (default: T2 and T5 where ``cfg.tasks`` names them so)."""
-    from .episode import ground_truths, run_method_episode
+    from ..sim.episode import UpdateIndex
+    from .episode import episode_inputs, run_method
     from .toolkit import resolve_toolkit
 
     tk = resolve_toolkit(cfg.toolkit)
@@ -146,37 +154,28 @@ def fig4(cfg: Any, path: Path, tasks: tuple[str, ...] | None = None, update: int
         tasks = tuple(t for t in ("T2", "T5") if t in cfg.tasks) or tuple(cfg.tasks[:1])
     if tk.render_grid is None:
         return False
+    shown = UpdateIndex.from_number(update)
     groups = []
     for t in tasks:
-        sc = tk.make_scenario(t)
-        ep = tk.make_episode(sc, 0)
-        gts = ground_truths(sc, ep, tk, n_updates=update)
+        # One scenario, episode, world model and Γ* (up to the shown update) for every method.
+        inputs = episode_inputs(t, 0, toolkit=tk, n_updates=shown.number)
+        sc, ep, gt = inputs.scenario, inputs.episode, inputs.ground_truths[shown]
         groups.append([])
         for m in cfg.methods:
-            run = run_method_episode(
-                t,
-                m,
-                0,
-                vlm=cfg.vlm,
-                base_url=cfg.base_url,
-                toolkit=tk,
-                gts=gts,
-                keep=True,
-                n_updates=update,
-            )
-            rec = run.records[update - 1]
+            run = run_method(inputs, m, vlm=cfg.vlm, base_url=cfg.base_url, keep=True)
+            rec = run.records[shown]
             # Panels drawn on one grid at the paper's width (viz.render.render_grid), every
             # output with F's verdict, one legend for the map, Γ*, truth and verdicts.
             groups[-1].append(
                 {
                     "scenario": sc,
                     "episode": ep,
-                    "update_index": update - 1,
+                    "update_index": shown.zero_based,
                     "hypotheses": rec.result.hypotheses,
                     "verdicts": rec.result.feasible,
-                    "ground_truth": gts[update - 1].trajectories,
+                    "ground_truth": gt.trajectories,
                     "show_truth": True,
-                    "title": f"{sc.id.split('-')[0]} M{update} · {rec.row['method']} · "
+                    "title": f"{sc.id.split('-')[0]} {shown.label} · {rec.row['method']} · "
                     f"cov. {100 * rec.row['coverage']:.0f}%",
                 }
             )
@@ -304,12 +303,7 @@ def fig_coverage_vs_n(
         ax.set_title(t)
         ax.set_xlabel("n outputs")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("coverage of Γ* [%]")
-    axes[0][-1].legend(fontsize=7)
-    fig.suptitle(provenance(rows).replace("`", "") + " (mean over runs, updates)", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish(fig, axes, "coverage of Γ* [%]", provenance(rows), "(mean over runs, updates)", path)
     return True
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 from ..errors import InputError
 from ..reasoning.registry import METHODS, check_method
+from .context import RunContext
 from .plan import BenchPlan, RunKey, check_proposer, make_plan, proposer_key, resolve_tasks
 from .procs import StoreLock, watch_parent
 from .store import ResultStore
@@ -107,26 +108,19 @@ def group_job(
     stores the returned rows again (a no-op for the ones already there) for remote workers.
 
     ``task`` is what make_scenario loads, ``task_key`` its canonical id (stored and shown);
-    ``methods`` lists ``(method, proposer, variant, identity)``.
+    ``methods`` lists ``(method, proposer, variant, identity)``; ``cfg["context"]`` is the
+    bench's :class:`~.context.RunContext` (pickled with the job).
     """
-    from ..sim.recorded import scenario_for_run
-    from .episode import ground_truths, run_method_episode
+    from .episode import episode_inputs, run_method
 
     tk = resolve_toolkit(cfg["toolkit"])
-    sc = scenario_for_run(tk.make_scenario(task), run)  # a recorded file: its run-th vehicle
-    gts = ground_truths(sc, tk.make_episode(sc, run), tk, n_updates=cfg.get("updates"))
+    # Scenario (a recorded file: its run-th vehicle), episode, world model and Γ*, once.
+    inputs = episode_inputs(task, run, toolkit=tk, n_updates=cfg.get("updates"))
     store = ResultStore(store_path) if store_path else None
     out = []
     for m, proposer, var, ident in methods:
-        rows = run_method_episode(
-            task,
-            m,
-            run,
-            vlm=cfg["vlm"],
-            base_url=cfg["base_url"],
-            toolkit=tk,
-            gts=gts,
-            n_updates=cfg.get("updates"),
+        rows = run_method(
+            inputs, m, vlm=cfg["vlm"], base_url=cfg["base_url"], context=cfg.get("context")
         ).rows
         for r in rows:
             r["task"] = task_key
@@ -240,12 +234,19 @@ def pending(cfg: BenchConfig, store: ResultStore, plan: BenchPlan | None = None)
 
 
 def run_bench(
-    cfg: BenchConfig, *, stop_after: int | None = None, progress: bool = True, report: bool = True
+    cfg: BenchConfig,
+    *,
+    stop_after: int | None = None,
+    progress: bool = True,
+    report: bool = True,
+    context: RunContext | None = None,
 ) -> Path:
     """Run (or resume) a bench and write its outputs; returns ``DIR``.
 
     Args:
         cfg: the bench.
+        context: the invocation's settings that are not part of any result (VLM transcript,
+            cache, timeout, retries; ``--record``), handed to every worker.
         stop_after: stop (KeyboardInterrupt) once at least this many runs were stored (checked
             when a (task, run) job returns): simulates a kill.
         progress: show a rich progress bar with ETA.
@@ -259,7 +260,7 @@ def run_bench(
         store = ResultStore(out / "results.sqlite")
         store.set_meta("config", asdict(cfg))
         store.set_meta("tasks", {t.key: t.arg for t in plan.tasks})
-        _run_pending(cfg, plan, store, stop_after, progress)
+        _run_pending(cfg, plan, store, stop_after, progress, context or RunContext())
         if report:
             from .report import write_report
 
@@ -273,6 +274,7 @@ def _run_pending(
     store: ResultStore,
     stop_after: int | None,
     progress: bool,
+    context: RunContext,
 ) -> None:
     todo = pending(cfg, store, plan)
     by_group: dict[tuple[str, int], list[tuple[str, str, str, dict]]] = {}
@@ -284,6 +286,7 @@ def _run_pending(
         "base_url": cfg.base_url,
         "toolkit": cfg.toolkit,
         "updates": cfg.updates,
+        "context": context,
     }
     # Remote Ray workers cannot see this disk; local ones (pool, inline, local Ray) can.
     store_path = None if (cfg.executor == "ray" and cfg.address) else str(store.path)

@@ -10,7 +10,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import GeneratorFailed, InputError
-from .episode import ground_truths, run_method_episode
+from ..sim.episode import UpdateIndex
+from .context import RunContext
+from .episode import episode_inputs, ground_truths, run_method
 from .toolkit import Toolkit, resolve_toolkit
 
 
@@ -28,6 +30,7 @@ def run_episode(
     mcap: str | Path | None = None,
     target: int | None = None,
     export_commonroad: str | Path | None = None,
+    context: RunContext | None = None,
 ) -> dict[str, Any]:
     """Run one episode and (if ``out``) write ``out/run.json`` and ``out/update_M{i}.png``.
 
@@ -44,6 +47,7 @@ def run_episode(
     ``target``: the recorded vehicle to forecast in a CommonRoad file (default: the file's
     default target, named in a log line). ``export_commonroad``: also write the file back with the
     last update's feasible hypotheses as the target's prediction (CommonRoad files only).
+    ``context``: the invocation's :class:`~.context.RunContext` (VLM transcript, cache, limits).
     """
     check_run_options(method, vlm, seed)
     if rerun or mcap:
@@ -54,18 +58,9 @@ def run_episode(
     sc = _with_target(tk.make_scenario(task), task, target, export_commonroad)
     episode = tk.make_episode(sc, seed)
     gts = ground_truths(sc, episode, tk)
+    inputs = episode_inputs(task, seed, toolkit=tk, scenario=sc, episode=episode, gts=gts)
     tid = sc.target_id if getattr(sc, "recording", None) is not None else None
-    res = run_method_episode(
-        task,
-        method,
-        seed,
-        vlm=vlm,
-        base_url=base_url,
-        toolkit=tk,
-        gts=gts,
-        keep=True,
-        target_id=tid,
-    )
+    res = run_method(inputs, method, vlm=vlm, base_url=base_url, keep=True, context=context)
     summary: dict[str, Any] = {
         "task": sc.id,
         "method": res.rows[0]["method"] if res.rows else method,
@@ -123,7 +118,7 @@ def run_episode(
                 tk.render_scene(
                     sc,
                     episode=episode,
-                    update_index=row["update"] - 1,
+                    update_index=UpdateIndex.from_number(row["update"]).zero_based,
                     hypotheses=r.hypotheses,
                     verdicts=r.feasible,
                     ground_truth=gt.trajectories,
@@ -172,11 +167,11 @@ def _tree_counts(events: list[Any]) -> list[dict[str, int]]:
 
 def check_run_options(method: str, vlm: str, seed: int) -> None:
     """Fail at once, naming the option, on a method, proposer or seed that cannot run."""
-    from ..reasoning.registry import GENERATOR_METHODS, check_method
+    from ..reasoning.registry import check_method, needs_proposer
     from .plan import check_proposer
 
     check_method(method, "--method")
-    if method in GENERATOR_METHODS:
+    if needs_proposer(method):
         check_proposer(vlm, "--vlm")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise InputError(f"--seed must be a whole number ≥ 0 (it seeds numpy), got {seed!r}")

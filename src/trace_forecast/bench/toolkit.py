@@ -25,7 +25,8 @@ class Toolkit:
         make_episode: ``(scenario, seed) -> Episode``.
         ground_truth: ``(scenario, estimate, cache_dir) -> GroundTruth`` (``.trajectories``,
             ``.epsilon_m``, ``.seconds``).
-        make_proposer: ``(spec, base_url, seed) -> Proposer``.
+        make_proposer: ``(spec, base_url, seed) -> Proposer``; given ``context=`` (a
+            :class:`~.context.RunContext`) too where the run's context sets proposer options.
         load_critic: ``() -> Critic`` (raises MissingExtra without torch).
         metrics: a module-like object with ``coverage``, ``oracle_curve``, ``first_cover_index``,
             ``hit``, ``min_ade_fde`` (evaluate.metrics).
@@ -66,10 +67,12 @@ def _ground_truth(sc: Any, estimate: Any, cache_dir: Any = None) -> Any:
     return ground_truth(sc, estimate, cache_dir=cache_dir)
 
 
-def _make_proposer(spec: str, base_url: str | None = None, seed: int = 0) -> Any:
+def _make_proposer(
+    spec: str, base_url: str | None = None, seed: int = 0, context: Any = None
+) -> Any:
     from ..propose.registry import make_proposer
 
-    kw: dict[str, Any] = {"seed": seed}
+    kw: dict[str, Any] = {"seed": seed, "context": context}
     if base_url:
         kw["base_url"] = base_url
     return make_proposer(spec, **kw)

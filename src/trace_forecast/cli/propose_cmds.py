@@ -19,8 +19,7 @@ from .recording import (
     RETRIES_HELP,
     TIMEOUT_HELP,
     TRANSCRIPT_HELP,
-    record_vlm,
-    vlm_limits,
+    run_context,
 )
 
 
@@ -76,6 +75,7 @@ def run_propose(
     render: bool = True,
     timeout_s: float | None = None,
     retries: int | None = None,
+    context: Any = None,
 ) -> dict[str, Any]:
     """Propose ``k`` hypotheses for one update of a seeded episode and judge them.
 
@@ -85,8 +85,9 @@ def run_propose(
     one per trajectory). Writes it to ``out`` (and a picture of the proposals with their verdicts
     to ``out`` with suffix ``.png``).
 
-    ``timeout_s`` [s] / ``retries``: per-attempt timeout and retries (None: environment, else the
-    defaults, see :func:`~trace_forecast.propose.registry.call_limits`).
+    ``timeout_s`` [s] / ``retries``: per-attempt timeout and retries (None: ``context``'s, else
+    the environment's, else the defaults, see :func:`~trace_forecast.propose.registry.call_limits`).
+    ``context``: a :class:`~trace_forecast.bench.context.RunContext` (transcript, VLM cache).
 
     Raises GeneratorFailed (exit code 4) when the call failed (``backend.*``, ``parse.empty``) or
     no trajectory could be read from the answer; nothing is written then.
@@ -106,7 +107,12 @@ def run_propose(
             f"--update {update} is out of range: this episode has updates 0..{n_up - 1} (M1..M{n_up})"
         )
     proposer = make_proposer(
-        vlm, base_url=base_url, seed=seed, timeout_s=timeout_s, max_retries=retries
+        vlm,
+        base_url=base_url,
+        seed=seed,
+        timeout_s=timeout_s,
+        max_retries=retries,
+        context=context,
     )
     req = build_request(sc, ep, update, k=k, strategy=strategy, seed=seed)
     prop = proposer.propose(req)
@@ -208,8 +214,10 @@ def propose(
     Exits with code 4 when the generator failed (error status, reset, timeout, an empty answer)
     or its answer held no usable trajectory.
     """
-    record_vlm(transcript, vlm_cache)
-    vlm_limits(timeout_s, retries)
+    from ..bench.plan import check_proposer
+
+    check_proposer(vlm, "--vlm")  # a typo fails here, naming the registered proposers
+    context = run_context(transcript, vlm_cache, timeout_s, retries)  # checked (exit 3) first
     out = out or Path(f"propose-{Path(task).stem}.json")
     res = run_propose(
         task,
@@ -220,8 +228,7 @@ def propose(
         update=update,
         strategy=strategy,
         out=out,
-        timeout_s=timeout_s,
-        retries=retries,
+        context=context,
     )
     if as_json:
         typer.echo(json.dumps({k_: v for k_, v in res.items() if k_ != "trajectories"}, indent=1))

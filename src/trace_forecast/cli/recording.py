@@ -1,15 +1,13 @@
 """What the VLM commands share: recording (``--transcript``, ``--vlm-cache``), the call limits
 (``--timeout-s``, ``--retries``) and the exit code 4 when the generator failed.
 
-The proposer registry reads ``$TRACE_FORECAST_VLM_TRANSCRIPT``, ``$TRACE_FORECAST_VLM_CACHE``,
-``$TRACE_FORECAST_VLM_TIMEOUT_S`` and ``$TRACE_FORECAST_VLM_RETRIES`` (`propose/registry.py`);
-setting them here, before any proposer exists, also reaches the bench's worker processes, which
-inherit the environment.
+The options become one :class:`~trace_forecast.bench.context.RunContext` (:func:`run_context`),
+validated before anything runs and passed explicitly to the run, the bench (and its workers,
+pickled with their jobs) and every proposer they make. Nothing is written to ``os.environ``.
 """
 
 from __future__ import annotations
 
-import os
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -26,26 +24,24 @@ RETRIES_HELP = (
 )
 
 
-def record_vlm(transcript: Path | None, vlm_cache: Path | None) -> None:
-    """Point the proposer registry at a transcript file and/or a response cache."""
-    if transcript is not None:
-        transcript.parent.mkdir(parents=True, exist_ok=True)
-        os.environ["TRACE_FORECAST_VLM_TRANSCRIPT"] = str(transcript.resolve())
-    if vlm_cache is not None:
-        vlm_cache.mkdir(parents=True, exist_ok=True)
-        os.environ["TRACE_FORECAST_VLM_CACHE"] = str(vlm_cache.resolve())
+def run_context(
+    transcript: Path | None,
+    vlm_cache: Path | None,
+    timeout_s: float | None,
+    retries: int | None,
+    record: Any = None,
+) -> Any:
+    """The :class:`~trace_forecast.bench.context.RunContext` of a command's options; a bad
+    ``--timeout-s`` / ``--retries`` is an InputError (exit 3) here, before anything runs."""
+    from ..bench.context import RunContext
 
-
-def vlm_limits(timeout_s: float | None, retries: int | None) -> None:
-    """Check ``--timeout-s`` / ``--retries`` (InputError, exit 3) and hand them to every proposer
-    this command makes, in this process and its workers."""
-    from ..propose.registry import RETRIES_ENV, TIMEOUT_ENV
-    from ..propose.retry import check_retries, check_timeout_s
-
-    if timeout_s is not None:
-        os.environ[TIMEOUT_ENV] = repr(check_timeout_s(timeout_s, "--timeout-s"))
-    if retries is not None:
-        os.environ[RETRIES_ENV] = str(check_retries(retries, "--retries"))
+    return RunContext.from_options(
+        transcript=transcript,
+        vlm_cache=vlm_cache,
+        timeout_s=timeout_s,
+        retries=retries,
+        record=record,
+    )
 
 
 def _counts(text: Any) -> Counter:

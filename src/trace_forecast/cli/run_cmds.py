@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -13,12 +13,14 @@ from .recording import (
     RETRIES_HELP,
     TIMEOUT_HELP,
     TRANSCRIPT_HELP,
-    record_vlm,
     report_bench_generator,
     report_generator,
-    vlm_limits,
+    run_context,
 )
 
+# The strategy registry's names (reasoning/registry.py all_methods(); a test keeps them equal).
+# Written out so that `--help` does not import the reasoning package; the check reads the registry.
+METHOD_NAMES_HELP = "cot|giot|tot|trace|cv|ctrv|uniform|trace-nocritic"
 RERUN_HELP = "also record the run to this Rerun .rrd file (extra: rerun)"
 MCAP_HELP = "also record the run to this MCAP file for Foxglove (extra: foxglove)"
 
@@ -33,9 +35,7 @@ def _split(values: list[str] | None) -> tuple[str, ...] | None:
 @app.command()
 def run(
     task: Annotated[str, typer.Argument(help="scenario id (T1..T5), YAML or CommonRoad XML path")],
-    method: Annotated[
-        str, typer.Option(help="cot|giot|tot|trace|trace-nocritic|cv|ctrv|uniform")
-    ] = "trace",
+    method: Annotated[str, typer.Option(help=METHOD_NAMES_HELP)] = "trace",
     vlm: Annotated[
         str, typer.Option(help="proposer: offline, openai:MODEL, anthropic:MODEL")
     ] = "offline",
@@ -68,8 +68,7 @@ def run(
     from ..viz.recording import require_writers
 
     require_writers(rerun=rerun, mcap=mcap)  # before anything runs: a missing extra fails at once
-    record_vlm(transcript, vlm_cache)
-    vlm_limits(timeout_s, retries)  # checked (exit 3) before anything runs
+    context = run_context(transcript, vlm_cache, timeout_s, retries)  # checked (exit 3) first
 
     if no_critic and method == "trace":
         method = "trace-nocritic"
@@ -86,6 +85,7 @@ def run(
         mcap=mcap,
         target=target,
         export_commonroad=export_commonroad,
+        context=context,
     )
     if as_json:
         from ..bench.single import dumps_json
@@ -182,13 +182,10 @@ def bench(
     """Tasks × methods × seeded runs; resumable (DIR/results.sqlite); writes CSV, tables, figures."""
     import os
 
-    rec_files = _bench_record(record, rerun, mcap, tasks, methods, runs)
-    record_vlm(transcript, vlm_cache)
-    vlm_limits(timeout_s, retries)  # checked (exit 3) before anything runs
-
     from ..bench.runner import DEFAULT_TASKS, BenchConfig, run_bench
     from ..reasoning.registry import METHODS
 
+    # Methods and proposer are checked here (BenchConfig), before any scenario is loaded.
     cfg = BenchConfig(
         tasks=_split(tasks) or DEFAULT_TASKS,
         methods=_split(methods) or METHODS,
@@ -201,7 +198,10 @@ def bench(
         base_url=base_url,
         figures=figures,
     )
-    path = run_bench(cfg)
+    rec_request, rec_files = _bench_record(record, rerun, mcap, tasks, methods, runs)
+    # Checked (exit 3) before anything runs; handed to every worker with its job.
+    context = run_context(transcript, vlm_cache, timeout_s, retries, rec_request)
+    path = run_bench(cfg, context=context)
     typer.echo(
         f"wrote {path / 'results.csv'}, {path / 'table1_coverage.md'}, {path / 'table2_invalid.md'}"
     )
@@ -217,8 +217,9 @@ def _bench_record(
     tasks: list[str] | None,
     methods: list[str] | None,
     runs: int,
-) -> list[Path]:
-    """Check ``--record`` against the bench (before it runs) and ask its workers to record it."""
+) -> tuple[Any, list[Path]]:
+    """Check ``--record`` against the bench (before it runs); the request for its workers (a
+    :class:`~trace_forecast.bench.context.RecordRequest`, None without --record) and the files."""
     from ..errors import InputError
     from ..viz.recording import parse_record_spec, request_recording, require_writers
 
@@ -227,7 +228,7 @@ def _bench_record(
             raise InputError(
                 "bench: --rerun/--mcap record one run; name it with --record TASK:METHOD:RUN"
             )
-        return []
+        return None, []
     if not (rerun or mcap):
         raise InputError(f"--record {record}: give --rerun FILE.rrd and/or --mcap FILE.mcap")
     require_writers(rerun=rerun, mcap=mcap)
@@ -246,8 +247,8 @@ def _bench_record(
     for f in (rerun, mcap):
         if f is not None and f.exists():
             f.unlink()  # a file left from before must not pass for this bench's recording
-    request_recording(sid, method, run, rerun=rerun, mcap=mcap)
-    return [f for f in (rerun, mcap) if f is not None]
+    req = request_recording(sid, method, run, rerun=rerun, mcap=mcap)
+    return req, [f for f in (rerun, mcap) if f is not None]
 
 
 def _bench_recorded(record: str | None, files: list[Path]) -> None:

@@ -38,6 +38,7 @@ def scenario_geojson(scenario: Any) -> dict[str, Any]:
                 "width_m": lane.width_m,
                 "direction": lane.direction,
                 "speed_limit_mps": lane.speed_limit_mps,
+                "junction": lane.junction,
             },
         }
         for lane in scenario.lanes

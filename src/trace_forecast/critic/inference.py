@@ -86,31 +86,32 @@ class CounterfactualCritic:
     def device(self):
         return next(self.net.parameters()).device
 
-    # --- per-scenario context (cached on the scenario) -------------------------------------
+    # --- per-scenario context (in the critic's scene cache) --------------------------------
     def scene(self, sc) -> dict[str, Any]:
+        from .raster import SCENE_CACHE
+
         # Keyed by this critic too: another critic's text table gives other constraint tokens.
         key = ("critic_scene", self._uid, self.cfg.constraint_encoder, self.cfg.raster_px)
-        ctx = sc._extra.get(key)
-        if ctx is None:
-            from .loss import scene_tensors
-            from .model import rule_text_pairs, rule_tokens
+        return SCENE_CACHE.get(sc, key, lambda: self._build_scene(sc))
 
-            torch = self._torch
-            st = scene_tensors(sc)
-            text = None
-            if self.cfg.constraint_encoder == "minilm":
-                text = torch.from_numpy(self.text_table.embed(rule_text_pairs(sc)))
-            centre, half = control_bounds(sc.limits)
-            ctx = {
-                "st": st,
-                "rule_ids": torch.from_numpy(rule_tokens(sc)),
-                "rule_text": text,
-                "reach_m": sc.limits.max_speed_mps * sc.horizon_s,
-                "centre": centre,
-                "half": half,
-            }
-            sc._extra[key] = ctx
-        return ctx
+    def _build_scene(self, sc) -> dict[str, Any]:
+        from .loss import scene_tensors
+        from .model import rule_text_pairs, rule_tokens
+
+        torch = self._torch
+        st = scene_tensors(sc)
+        text = None
+        if self.cfg.constraint_encoder == "minilm":
+            text = torch.from_numpy(self.text_table.embed(rule_text_pairs(sc)))
+        centre, half = control_bounds(sc.limits)
+        return {
+            "st": st,
+            "rule_ids": torch.from_numpy(rule_tokens(sc)),
+            "rule_text": text,
+            "reach_m": sc.limits.max_speed_mps * sc.horizon_s,
+            "centre": centre,
+            "half": half,
+        }
 
     def _check(self, parents: np.ndarray) -> np.ndarray:
         p = as_batch(parents)

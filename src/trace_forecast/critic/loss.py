@@ -56,12 +56,11 @@ def _rule_params(scenario) -> dict[str, dict[str, float]]:
 
 def scene_tensors(scenario) -> SceneTensors:
     """The (cached) tensors of ``scenario``'s raster and rules."""
-    from .raster import scenario_raster
+    from .raster import SCENE_CACHE, scenario_raster
 
-    st = scenario._extra.get("critic_scene_tensors")
-    if st is None:
+    def build() -> SceneTensors:
         r = scenario_raster(scenario)
-        st = SceneTensors(
+        return SceneTensors(
             grid=torch.from_numpy(r.grid),
             extent=r.extent,
             limits=scenario.limits,
@@ -71,8 +70,8 @@ def scene_tensors(scenario) -> SceneTensors:
             epsilon_m=float(scenario.spec.evaluation.epsilon_m),
             dt_s=scenario.dt_s,
         )
-        scenario._extra["critic_scene_tensors"] = st
-    return st
+
+    return SCENE_CACHE.get(scenario, "critic_scene_tensors", build)
 
 
 def sample_grid(st: SceneTensors, xy: torch.Tensor) -> torch.Tensor:

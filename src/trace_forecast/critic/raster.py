@@ -1,8 +1,9 @@
 """Map rasters for the critic: signed distances, navigable mask and a travel-direction field.
 
 One global raster per scenario, over its bounds, computed once with vectorised shapely queries and
-cached on the scenario (``Scenario._extra``); the network and the loss sample it bilinearly at any
-point (a local target-centred raster for the environment encoder, footprint corners for L_feas).
+kept in the critic's own per-scenario cache (:class:`~trace_forecast.scenario.cache.SceneCache`);
+the network and the loss sample it bilinearly at any point (a local target-centred raster for
+the environment encoder, footprint corners for L_feas).
 
 Channels (all float32, ``(C, H, W)``, row = y, column = x), see :data:`CHANNELS`:
 
@@ -22,6 +23,8 @@ import numpy as np
 import shapely
 from shapely.ops import unary_union
 
+from ..scenario.cache import SceneCache
+
 CHANNELS = (
     "sdf_nav",
     "sdf_obs",
@@ -39,6 +42,8 @@ CHANNELS = (
 )
 _FAR_M = 1e3  # signed distance used where a layer is empty
 _CACHE_KEY = "critic_raster"
+
+SCENE_CACHE = SceneCache()
 
 
 @dataclass(frozen=True)
@@ -136,8 +141,4 @@ def build_raster(scenario, max_cells: int = 512) -> MapRaster:
 
 def scenario_raster(scenario) -> MapRaster:
     """The cached global raster of ``scenario`` (built on first use)."""
-    r = scenario._extra.get(_CACHE_KEY)
-    if r is None:
-        r = build_raster(scenario)
-        scenario._extra[_CACHE_KEY] = r
-    return r
+    return SCENE_CACHE.get(scenario, _CACHE_KEY, lambda: build_raster(scenario))

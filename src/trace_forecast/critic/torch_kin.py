@@ -1,4 +1,4 @@
-"""A differentiable torch port of :func:`trace_forecast.sim.kinematics.arc_step` and the control
+"""A differentiable torch port of :func:`trace_forecast.kinematics.step` and the control
 parameterisation of the critic's offsets.
 
 The critic never moves waypoints directly: it offsets the parent's per-step controls
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from ..sim.kinematics import wrap_angle
+from ..kinematics import invert
 
 _SQUASH_MAX = 0.98  # parent controls at the limit map to atanh(0.98) ≈ 2.3, not infinity
 
@@ -23,15 +23,11 @@ _SQUASH_MAX = 0.98  # parent controls at the limit map to atanh(0.98) ≈ 2.3, n
 def parent_controls(states: np.ndarray, dt_s: float) -> np.ndarray:
     """Invert the arc model: states ``(B, T, 4)`` → controls ``(B, T-1, 2)`` [m/s², 1/m].
 
-    Exact for trajectories made by :func:`~trace_forecast.sim.kinematics.rollout`; for others it
-    is the control sequence that reproduces their speeds and headings.
+    :func:`trace_forecast.kinematics.invert` (the one inverse, one tolerance): exact for
+    trajectories made by :func:`~trace_forecast.kinematics.rollout`; for others it is the control
+    sequence that reproduces their speeds and headings.
     """
-    v = states[..., 3]
-    a = np.diff(v, axis=1) / dt_s
-    s = 0.5 * (v[:, 1:] + v[:, :-1]) * dt_s
-    dh = wrap_angle(np.diff(states[..., 2], axis=1))
-    k = np.where(s > 1e-6, dh / np.maximum(s, 1e-6), 0.0)
-    return np.stack([a, k], axis=-1)
+    return invert(states, dt_s)
 
 
 def control_bounds(limits) -> tuple[np.ndarray, np.ndarray]:
@@ -71,7 +67,7 @@ def _st_clamp(x, lo, hi):
 
 
 def rollout_torch(initial, controls, dt_s: float, limits):
-    """Differentiable :func:`~trace_forecast.sim.kinematics.rollout`.
+    """Differentiable :func:`~trace_forecast.kinematics.rollout`.
 
     Args:
         initial: ``(N, 4)`` tensor [x m, y m, heading rad, speed m/s].
@@ -96,6 +92,9 @@ def rollout_torch(initial, controls, dt_s: float, limits):
         kl = torch.clamp(limits.max_yaw_rate_radps / vmean, max=kmax)
         kap = _st_clamp(controls[:, k, 1], -kl, kl)
         dh = kap * s
+        # The chord branch below 1e-6 rad (numpy's step: 1e-9 rad). Left as the shipped
+        # checkpoint was trained and evaluated: the chord and the arc formula differ by
+        # ~s·dh²/24 there (< 1e-12 m), but changing it moves the critic's outputs by rounding.
         small = dh.abs() < 1e-6
         ksafe = torch.where(small, torch.ones_like(kap), kap)
         dx = torch.where(

@@ -2,7 +2,10 @@
 
 Entries are ``.npz`` files under ``cache_dir``, ``$TRACE_FORECAST_CACHE`` or
 ``~/.cache/trace-forecast``, keyed by scenario id + spec hash + rounded estimate + lattice + code
-version; read with ``allow_pickle=False``, written atomically.
+version, and for a scenario with recorded traffic (an imported CommonRoad file) a hash of the
+recording (every vehicle's recorded and smoothed states, shape, type and the target id: the
+other vehicles are moving agents of the world model, and they are not in the spec); read with
+``allow_pickle=False``, written atomically.
 """
 
 from __future__ import annotations
@@ -23,7 +26,37 @@ _ROUND = 4  # decimals the estimate is rounded to in the cache key (0.1 mm, 0.1 
 
 
 def _spec_hash(sc: Scenario) -> str:
-    return hashlib.sha256(sc.spec.model_dump_json().encode()).hexdigest()
+    """The scenario's identity for Γ*: its spec, and for recorded traffic its recording.
+
+    Used for the cache key and by ``groundtruth.default_world`` / ``_is_standard_world`` (one
+    WorldModel per identity). A scenario without a recording (every built-in task) hashes its spec
+    alone, exactly as before, so its keys and cache entries are unchanged."""
+    spec = sc.spec.model_dump_json().encode()
+    rec = _recording_hash(sc)
+    if rec is None:
+        return hashlib.sha256(spec).hexdigest()
+    return hashlib.sha256(spec + b"|recording=" + rec.encode()).hexdigest()
+
+
+def _recording_hash(sc: Scenario) -> str | None:
+    """SHA-256 of the scenario's recording (None without one): the states the world model
+    separates the target from and the truth is scored against, none of which is in the spec."""
+    rec = getattr(sc, "recording", None)
+    if rec is None:
+        return None
+    h = hashlib.sha256()
+    h.update(json.dumps([float(rec.dt_s), getattr(sc, "target_id", None)]).encode())
+    for v in rec.vehicles:
+        h.update(
+            json.dumps(
+                [int(v.id), str(v.type), float(v.length_m), float(v.width_m), int(v.t0_step)]
+            ).encode()
+        )
+        for a in (v.raw, v.states):
+            arr = np.ascontiguousarray(a, dtype=np.float64)
+            h.update(str(arr.shape).encode())
+            h.update(arr.tobytes())
+    return h.hexdigest()
 
 
 def cache_root(cache_dir: str | os.PathLike | None = None) -> Path:

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kinematics import limits_vector, wrap_angle
 from ..scenario.scenario import Limits, Scenario
 from ..scenario.schema import LatticeSpec
-from ..sim.kinematics import wrap_angle
 
 
 def segment_steps(n_steps: int, segments: int) -> list[int]:
@@ -87,12 +87,7 @@ def _roll_segment(
         kabs,
         int(steps),
         float(dt_s),
-        lim.min_speed_mps,
-        lim.max_speed_mps,
-        lim.max_accel_mps2,
-        lim.max_decel_mps2,
-        lim.max_curvature_1pm,
-        lim.max_yaw_rate_radps,
+        limits_vector(lim),
     )
 
 

@@ -3,7 +3,9 @@
 Every comparison is waypoint by waypoint on one time grid: arrays ``(B, T, 4)`` [x m, y m,
 heading rad, speed m/s] whose rows ``k`` are all at ``t0_s + k * dt_s``. Only positions enter the
 distances. A hypothesis γ *covers* a ground-truth member γ* when
-``max_t ||p_γ(t) − p_γ*(t)|| <= ε`` (docs/protocol.md): the exact criterion, no approximation.
+``max_t ||p_γ(t) − p_γ*(t)|| <= ε`` (docs/protocol.md; that distance is
+:func:`trace_forecast.kinematics.max_waypoint_distance`, re-exported here): the exact criterion,
+no approximation; the grid-indexed kernels only skip pairs that cannot be within ε.
 Hypotheses need not start exactly at the estimate; they only have to be on the same grid.
 """
 
@@ -16,6 +18,7 @@ import numpy as np
 
 from ..core import Verdict
 from ..errors import TrajectoryError
+from ..kinematics import max_waypoint_distance as max_waypoint_distance  # the coverage distance
 from . import _kernels as K
 
 

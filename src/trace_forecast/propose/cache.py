@@ -40,20 +40,66 @@ def public_url(url: str | None) -> str | None:
 
 
 def canonical_hash(fields: dict[str, Any]) -> str:
+    """SHA-256 hex of ``fields`` as canonical JSON (sorted keys, no spaces)."""
     return sha256_hex(json.dumps(fields, sort_keys=True, separators=(",", ":"), default=str))
 
 
-def request_key(prompt_name: str, prompt_version: str, system: str, user: str, seed: int) -> str:
-    """What was asked, independent of who answers: used by replay to find the recorded answer."""
-    return canonical_hash(
-        {
-            "prompt": prompt_name,
-            "version": prompt_version,
-            "system": system,
-            "user": user,
-            "seed": seed,
+@dataclass(frozen=True)
+class RequestFingerprint:
+    """What was asked in one call, and the one place its keys are hashed.
+
+    ``request_key``: what was asked, independent of who answers (replay finds the recorded
+    answer by it); :meth:`cache_key`: that plus everything of the answering side that changes
+    the answer (the response cache's key). Made from a request by
+    :func:`~trace_forecast.propose.transcript.fingerprint`.
+    """
+
+    prompt_name: str
+    prompt_version: str
+    system: str
+    user: str
+    seed: int
+
+    def _fields(self) -> dict[str, Any]:
+        return {
+            "prompt": self.prompt_name,
+            "version": self.prompt_version,
+            "system": self.system,
+            "user": self.user,
+            "seed": self.seed,
         }
-    )
+
+    @property
+    def request_key(self) -> str:
+        return canonical_hash(self._fields())
+
+    def cache_key(
+        self,
+        *,
+        model: str,
+        base_url: str | None,
+        image_sha256: str | None,
+        temperature: float | None,
+        schema: dict[str, Any] | None,
+        max_output_tokens: int,
+    ) -> str:
+        """The cache key of this request answered by ``model`` at ``base_url`` (SHA-256 hex)."""
+        return canonical_hash(
+            self._fields()
+            | {
+                "model": model,
+                "base_url": public_url(base_url),
+                "image": image_sha256,
+                "temperature": temperature,
+                "schema": canonical_hash(schema) if schema else None,
+                "max_output_tokens": max_output_tokens,
+            }
+        )
+
+
+def request_key(prompt_name: str, prompt_version: str, system: str, user: str, seed: int) -> str:
+    """What was asked, independent of who answers (:attr:`RequestFingerprint.request_key`)."""
+    return RequestFingerprint(prompt_name, prompt_version, system, user, seed).request_key
 
 
 def cache_key(
@@ -70,21 +116,14 @@ def cache_key(
     schema: dict[str, Any] | None,
     max_output_tokens: int,
 ) -> str:
-    """The cache key of one call (SHA-256 hex)."""
-    return canonical_hash(
-        {
-            "model": model,
-            "base_url": public_url(base_url),
-            "prompt": prompt_name,
-            "version": prompt_version,
-            "system": system,
-            "user": user,
-            "image": image_sha256,
-            "temperature": temperature,
-            "seed": seed,
-            "schema": canonical_hash(schema) if schema else None,
-            "max_output_tokens": max_output_tokens,
-        }
+    """The cache key of one call (:meth:`RequestFingerprint.cache_key`)."""
+    return RequestFingerprint(prompt_name, prompt_version, system, user, seed).cache_key(
+        model=model,
+        base_url=base_url,
+        image_sha256=image_sha256,
+        temperature=temperature,
+        schema=schema,
+        max_output_tokens=max_output_tokens,
     )
 
 

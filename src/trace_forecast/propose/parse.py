@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from ..kinematics import derive_states, invert
 from ..scenario.scenario import Limits
-from ..sim.kinematics import derive_states
 from .realise import realise
 
 _FENCE = re.compile(r"```(?:json|JSON)?\s*\n?(.*?)```", re.DOTALL)
@@ -96,6 +96,9 @@ class ParsedAnswer:
         dropped: reason code → count.
         followed: ``(K,)`` True where the sketch was realisable within the limits (see
             :func:`~trace_forecast.propose.realise.realise`).
+        controls: ``(K, horizon_steps, 2)`` [acceleration m/s², curvature 1/m], the
+            trajectories' controls under the one kinematic model (inverted from the followed
+            states, :func:`trace_forecast.kinematics.invert`); what ``Proposal.controls`` carries.
     """
 
     trajectories: np.ndarray
@@ -103,6 +106,12 @@ class ParsedAnswer:
     labels: list[str] = field(default_factory=list)
     dropped: dict[str, int] = field(default_factory=dict)
     followed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    controls: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.controls is None:
+            steps = max(self.trajectories.shape[1] - 1, 0) if self.trajectories.ndim == 3 else 0
+            self.controls = np.zeros((0, steps, 2))
 
 
 def _count(d: dict[str, int], code: str, n: int = 1) -> None:
@@ -267,7 +276,7 @@ def parse_answer(
     rationale = answer.rationale
     if any(labels):
         rationale += ("\n" if rationale else "") + "labels: " + "; ".join(labels)
-    return ParsedAnswer(states, rationale, labels, dropped, followed)
+    return ParsedAnswer(states, rationale, labels, dropped, followed, invert(states, dt_s))
 
 
 def parse_for_request(text: str, request: Any) -> ParsedAnswer:

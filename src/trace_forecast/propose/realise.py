@@ -8,7 +8,7 @@ passed after ``derive_states`` + pinning (kin.heading, kin.curvature, kin.yaw_ra
 answer would be rejected for rounding alone (measured with the script in docs/vlm.md).
 
 So the sketch is *followed*: from the node's state, each step is one arc of the kinematic model
-(``sim.kinematics.arc_step``) steering by pure pursuit toward the sketch point ``lookahead_steps``
+(:func:`trace_forecast.kinematics.step`) steering by pure pursuit toward the sketch point ``lookahead_steps``
 ahead, with acceleration toward the sketch's own speed at the next waypoint plus half the
 along-track lag behind the current sketch point per step. Two followers run:
 
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kinematics import arc_step, derive_states, wrap_angle
 from ..scenario.scenario import Limits
-from ..sim.kinematics import arc_step, derive_states, wrap_angle
 
 LOOKAHEAD_STEPS = 3  # measured: 2 zig-zags on rounding noise, 4 cuts corners more (docs/vlm.md)
 LAG_GAIN = 0.5  # fraction of the along-track lag made up per step (0.3 and 0 measured worse)

@@ -35,14 +35,17 @@ def registered() -> list[str]:
     return sorted(_ENTRY_POINTS)
 
 
+# Environment variables a user may set (README, docs/vlm.md) as defaults for every proposer. The
+# commands never set them: their options travel in a RunContext (bench/context.py).
 TIMEOUT_ENV = "TRACE_FORECAST_VLM_TIMEOUT_S"
 RETRIES_ENV = "TRACE_FORECAST_VLM_RETRIES"
+TRANSCRIPT_ENV = "TRACE_FORECAST_VLM_TRANSCRIPT"
+CACHE_ENV = "TRACE_FORECAST_VLM_CACHE"
 
 
 def call_limits(timeout_s: float | None, max_retries: int | None) -> tuple[float, int]:
-    """The per-attempt timeout [s] and retry count: given, else from the environment (``run`` and
-    ``bench`` reach their worker processes that way), else the defaults; validated either way
-    (InputError naming the option or variable)."""
+    """The per-attempt timeout [s] and retry count: given, else from the user's environment,
+    else the defaults; validated either way (InputError naming the option or variable)."""
     from .retry import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, check_retries, check_timeout_s
 
     if timeout_s is None and os.environ.get(TIMEOUT_ENV, "").strip():
@@ -75,6 +78,7 @@ def make_proposer(
     max_concurrency: int = 4,
     client: Any = None,
     seed: int = 0,
+    context: Any = None,
     **backend_kwargs: Any,
 ) -> Proposer:
     """A proposer from a spec string.
@@ -96,15 +100,24 @@ def make_proposer(
         max_retries: retries of a failed attempt, 0..10 (default ``$TRACE_FORECAST_VLM_RETRIES``,
             else 3); a timeout is retried at most once (docs/vlm.md).
         max_concurrency, client, seed: see :class:`~trace_forecast.propose.vlm.VLMProposer`.
+        context: a :class:`~trace_forecast.bench.context.RunContext` (what a command's
+            ``--transcript``, ``--vlm-cache``, ``--timeout-s``, ``--retries`` set): used for
+            each of those the arguments leave None, before the environment.
         backend_kwargs: passed on (e.g. ``temperature``, ``max_output_tokens``, ``image``).
     """
     from .budget import RunBudget
 
+    if context is not None:
+        ctx = context.proposer_kwargs()
+        cache_dir = cache_dir or ctx.get("cache_dir")
+        transcript = transcript or ctx.get("transcript")
+        timeout_s = ctx.get("timeout_s") if timeout_s is None else timeout_s
+        max_retries = ctx.get("max_retries") if max_retries is None else max_retries
     timeout_s, max_retries = call_limits(timeout_s, max_retries)
     budget = RunBudget.coerce(budget)
-    # Let CLI users cache and record without new flags (see docs/vlm.md).
-    cache_dir = cache_dir or os.environ.get("TRACE_FORECAST_VLM_CACHE") or None
-    transcript = transcript or os.environ.get("TRACE_FORECAST_VLM_TRANSCRIPT") or None
+    # A user may cache and record any proposer through the environment (README, docs/vlm.md).
+    cache_dir = cache_dir or os.environ.get(CACHE_ENV) or None
+    transcript = transcript or os.environ.get(TRANSCRIPT_ENV) or None
     prefix, _, arg = spec.partition(":")
     if replay is not None:
         prefix, arg = "replay", str(replay)

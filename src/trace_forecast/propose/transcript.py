@@ -25,7 +25,7 @@ except ImportError:  # pragma: no cover
 from ..core import Proposal, ProposalRequest, Usage
 from ..errors import BackendError
 from .budget import RunBudget
-from .cache import request_key
+from .cache import RequestFingerprint
 from .context import prompt_fields
 from .parse import parse_for_request
 from .prompts import load_prompt
@@ -94,11 +94,17 @@ def render_messages(request: ProposalRequest) -> tuple[str, str, str, str]:
     return prompt.name, prompt.version, system, user
 
 
+def fingerprint(request: ProposalRequest, seed: int) -> RequestFingerprint:
+    """The :class:`~trace_forecast.propose.cache.RequestFingerprint` of a request as a proposer
+    with seed ``seed`` sends it (the seed is the proposer's plus the request's)."""
+    return RequestFingerprint(*render_messages(request), int(seed))
+
+
 class ReplayProposer:
     """Plays a transcript back exactly: the same request gets the recorded answer.
 
-    Answers are looked up by :func:`~trace_forecast.propose.cache.request_key` (prompt name,
-    version and messages text); identical requests get their recorded answers in recorded order.
+    Answers are looked up by the request key of :func:`fingerprint` (prompt name, version,
+    messages text and seed); identical requests get their recorded answers in recorded order.
     ``seed`` must be the recording proposer's ``seed`` (it is added to ``request.seed``, as
     the live backends do). The image is not part of the key (it is a rendering of the same request; rendering
     library versions may change its bytes). A request that was never recorded is a
@@ -122,16 +128,15 @@ class ReplayProposer:
         self._lock = threading.Lock()
 
     def propose(self, request: ProposalRequest) -> Proposal:
-        name, version, system, user = render_messages(request)
-        key = request_key(name, version, system, user, self.seed + int(request.seed))
+        fp = fingerprint(request, self.seed + int(request.seed))
         with self._lock:
-            queue = self._answers.get(key)
+            queue = self._answers.get(fp.request_key)
             if not queue:
                 raise BackendError(
                     f"replay: {self.path} has no (more) recorded answers for this request (prompt "
-                    f"{name} v{version}, round {request.round_index}, t0 {request.t0_s:g} s, "
-                    f"k={request.k}, seed {self.seed + int(request.seed)}); record it first by running with --transcript, and replay with "
-                    "the same scenario, seed and method"
+                    f"{fp.prompt_name} v{fp.prompt_version}, round {request.round_index}, t0 "
+                    f"{request.t0_s:g} s, k={request.k}, seed {fp.seed}); record it first by "
+                    "running with --transcript, and replay with the same scenario, seed and method"
                 )
             rec = queue.popleft()
         u = rec.get("usage") or {}
@@ -146,4 +151,11 @@ class ReplayProposer:
             self.budget.reserve(usage.tokens)
             self.budget.commit(usage.tokens, usage)
         parsed = parse_for_request(redact(rec["response_text"]), request)
-        return Proposal(parsed.trajectories, parsed.rationale, usage, self.name, parsed.dropped)
+        return Proposal(
+            parsed.trajectories,
+            parsed.rationale,
+            usage,
+            self.name,
+            parsed.dropped,
+            controls=parsed.controls,
+        )

@@ -38,7 +38,7 @@ import numpy as np
 from ..core import Proposal, ProposalRequest, Usage
 from ..errors import BackendError, GeneratorFailed, TraceError
 from .budget import RunBudget, cost_usd, estimate_tokens
-from .cache import CachedAnswer, ResponseCache, cache_key, public_url, request_key, sha256_hex
+from .cache import CachedAnswer, ResponseCache, public_url, sha256_hex
 from .image import cached_request_png
 from .parse import ANSWER_SCHEMA, MAX_ANSWER_CHARS, parse_for_request
 from .redact import redact, register_key_env
@@ -53,7 +53,7 @@ from .retry import (
     check_timeout_s,
     parse_retry_after,
 )
-from .transcript import Transcript, render_messages
+from .transcript import Transcript, fingerprint
 
 log = logging.getLogger(__name__)
 
@@ -275,23 +275,24 @@ class VLMProposer(ABC):
 
     def propose(self, request: ProposalRequest) -> Proposal:
         """Ask the model for ``request.k`` continuations (see the module docstring for failures)."""
-        pname, pversion, system, user = render_messages(request)
+        fp = fingerprint(request, self.seed + int(request.seed))
+        pname, pversion, system, user, seed = (
+            fp.prompt_name,
+            fp.prompt_version,
+            fp.system,
+            fp.user,
+            fp.seed,
+        )
         png = cached_request_png(request) if self.image else None
         img_sha = sha256_hex(png) if png is not None else None
-        seed = self.seed + int(request.seed)
-        rkey = request_key(pname, pversion, system, user, seed)
+        rkey = fp.request_key
         cap = self.max_output_tokens or output_cap(request.k, request.horizon_steps + 1)
         call = Call(system, user, png, seed, cap)
-        key = cache_key(
+        key = fp.cache_key(
             model=self.model,
             base_url=self.base_url,
-            prompt_name=pname,
-            prompt_version=pversion,
-            system=system,
-            user=user,
             image_sha256=img_sha,
             temperature=self.temperature,
-            seed=seed,
             schema=ANSWER_SCHEMA,
             max_output_tokens=cap,
         )
@@ -372,7 +373,14 @@ class VLMProposer(ABC):
         else:
             with self._state_lock:
                 self._consecutive_failures = 0
-        return Proposal(parsed.trajectories, parsed.rationale, usage, self.name, parsed.dropped)
+        return Proposal(
+            parsed.trajectories,
+            parsed.rationale,
+            usage,
+            self.name,
+            parsed.dropped,
+            controls=parsed.controls,
+        )
 
     def _message(self, what: str, fix: str) -> str:
         return redact(f"{self.name} at {self.endpoint}: {what}; {fix}")

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..core import FeedbackMemory, Observation, Proposal, ProposalRequest, StateEstimate, Usage
 from ..errors import BudgetExceeded
+from ..kinematics import invert
 from .selection import select_n
 
 
@@ -236,13 +237,7 @@ def extend(prefix: np.ndarray, children: np.ndarray, steps: int) -> np.ndarray:
 def controls_of(traj: np.ndarray, dt_s: float) -> np.ndarray:
     """The arc model's inverse on states: ``(B, T, 4)`` → ``(B, T - 1, 2)`` [accel m/s², curvature 1/m].
 
-    Used to re-root a trajectory at a new start state with the same manoeuvre (same controls).
+    :func:`trace_forecast.kinematics.invert` under its historical name here (used to re-root a
+    trajectory at a new start state with the same manoeuvre).
     """
-    from ..sim.kinematics import wrap_angle
-
-    v0, v1 = traj[:, :-1, 3], traj[:, 1:, 3]
-    accel = (v1 - v0) / dt_s
-    s = 0.5 * (v0 + v1) * dt_s
-    dh = wrap_angle(traj[:, 1:, 2] - traj[:, :-1, 2])
-    kappa = np.where(s > 1e-9, dh / np.maximum(s, 1e-9), 0.0)
-    return np.stack([accel, kappa], axis=-1)
+    return invert(traj, dt_s)

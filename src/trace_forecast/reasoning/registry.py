@@ -1,26 +1,132 @@
-"""Strategy names → classes; :func:`make_strategy` builds one over shared slots."""
+"""Strategy names → classes, with what each needs; :func:`make_strategy` builds one over shared slots.
+
+One registry, read by everything that names a strategy: the CLI's choices and :func:`check_method`,
+the bench's plan (which methods get a proposer, which a critic) and :func:`make_strategy`. Like the
+proposer registry (``propose/registry.py``) an entry is a ``"module:Class"`` string, imported only
+when the strategy is built, so naming or checking a method imports no strategy module.
+"""
 
 from __future__ import annotations
 
+import importlib
+from dataclasses import dataclass
 from typing import Any
 
 from .base import Strategy
 
-METHODS: tuple[str, ...] = ("cot", "giot", "tot", "trace", "cv", "ctrv", "uniform")
-GENERATOR_METHODS = frozenset({"cot", "giot", "tot", "trace", "trace-nocritic"})
-# Every name make_strategy accepts: the methods of a bench plus the explicit TRACE ablation.
-ALL_METHODS: tuple[str, ...] = (*METHODS, "trace-nocritic")
+
+@dataclass(frozen=True)
+class StrategySpec:
+    """One registered strategy.
+
+    Attributes:
+        name: what ``--method`` / ``--methods`` take and results.csv's ``method`` column shows.
+        entry_point: ``"module:Class"``; the class is called ``Class(world, proposer, **kw)``, or
+            ``Class(world, proposer, critic, **kw)`` where ``takes_critic``.
+        needs_proposer: a generator method (its rows name the proposer; ``--vlm`` is checked).
+        needs_critic: the counterfactual critic must be given (``make_strategy`` refuses None).
+        takes_critic: the constructor takes the critic slot (``trace-nocritic`` passes None).
+        in_bench: part of the default ``bench --methods`` (:data:`METHODS`).
+    """
+
+    name: str
+    entry_point: str
+    needs_proposer: bool
+    needs_critic: bool = False
+    takes_critic: bool = False
+    in_bench: bool = True
+
+
+_REGISTRY: dict[str, StrategySpec] = {}
+
+
+def register_strategy(spec: StrategySpec) -> None:
+    """Add a strategy. Registering the same spec again is harmless; another spec under a taken
+    name is an error (it would silently swap what a stored result means)."""
+    old = _REGISTRY.get(spec.name)
+    if old is not None and old != spec:
+        raise ValueError(f"strategy {spec.name!r} is already registered as {old.entry_point}")
+    _REGISTRY[spec.name] = spec
+
+
+for _spec in (
+    StrategySpec("cot", "trace_forecast.reasoning.cot:CoT", needs_proposer=True),
+    StrategySpec("giot", "trace_forecast.reasoning.giot:GIoT", needs_proposer=True),
+    StrategySpec("tot", "trace_forecast.reasoning.tot:ToT", needs_proposer=True),
+    StrategySpec(
+        "trace",
+        "trace_forecast.reasoning.trace:TRACE",
+        needs_proposer=True,
+        needs_critic=True,
+        takes_critic=True,
+    ),
+    StrategySpec("cv", "trace_forecast.reasoning.cv:ConstantVelocity", needs_proposer=False),
+    StrategySpec("ctrv", "trace_forecast.reasoning.ctrv:CTRV", needs_proposer=False),
+    StrategySpec(
+        "uniform", "trace_forecast.reasoning.uniform:UniformSampler", needs_proposer=False
+    ),
+    # The explicit TRACE ablation: the same class with no critic; not in the default bench.
+    StrategySpec(
+        "trace-nocritic",
+        "trace_forecast.reasoning.trace:TRACE",
+        needs_proposer=True,
+        takes_critic=True,
+        in_bench=False,
+    ),
+):
+    register_strategy(_spec)
+
+
+def strategy_spec(name: str, where: str = "--method") -> StrategySpec:
+    """The registered spec of ``name``, else InputError naming the valid ones (see check_method)."""
+    spec = _REGISTRY.get(name)
+    if spec is None:
+        from ..errors import InputError
+
+        raise InputError(
+            f"{where}: unknown method {name!r}; choose one of {', '.join(all_methods())}"
+        )
+    return spec
+
+
+def all_methods() -> tuple[str, ...]:
+    """Every name :func:`make_strategy` accepts, in registration order."""
+    return tuple(_REGISTRY)
+
+
+def bench_methods() -> tuple[str, ...]:
+    """The methods of a default bench (registration order)."""
+    return tuple(n for n, s in _REGISTRY.items() if s.in_bench)
+
+
+def generator_methods() -> frozenset[str]:
+    """The methods that call the generator (and so need ``--vlm``)."""
+    return frozenset(n for n, s in _REGISTRY.items() if s.needs_proposer)
+
+
+def needs_proposer(name: str) -> bool:
+    """Whether ``name`` is a generator method (False for unknown names: check_method first)."""
+    spec = _REGISTRY.get(name)
+    return spec is not None and spec.needs_proposer
+
+
+def needs_critic(name: str) -> bool:
+    """Whether ``name`` must be given the counterfactual critic."""
+    spec = _REGISTRY.get(name)
+    return spec is not None and spec.needs_critic
+
+
+# The built-in names (snapshots of the registry at import; the functions above see later
+# registrations too). Public API: kept for callers that import them.
+METHODS: tuple[str, ...] = bench_methods()
+GENERATOR_METHODS: frozenset[str] = generator_methods()
+ALL_METHODS: tuple[str, ...] = all_methods()
 
 
 def check_method(name: str, where: str = "--method") -> str:
     """``name`` if it is a strategy name, else :class:`~trace_forecast.errors.InputError` naming
     the valid ones (cheap: call it before any computation)."""
-    if name not in ALL_METHODS:
-        from ..errors import InputError
-
-        raise InputError(
-            f"{where}: unknown method {name!r}; choose one of {', '.join(ALL_METHODS)}"
-        )
+    strategy_spec(name, where)
     return name
 
 
@@ -30,38 +136,22 @@ def make_strategy(
     """Build a strategy by name.
 
     Args:
-        name: one of :data:`METHODS` or ``trace-nocritic``.
+        name: a registered name (:func:`all_methods`: :data:`METHODS` and ``trace-nocritic``).
         world: the world model (``check(batch, t0_s, observations=None) -> Verdict``).
-        proposer: the generator (needed by cot, giot, tot, trace).
+        proposer: the generator (needed by the generator methods: cot, giot, tot, trace).
         critic: the counterfactual critic (trace only; required there, see ``trace-nocritic``).
         **kw: strategy options (e.g. ``depth``, ``k`` for tot/trace).
     """
-    from .cot import CoT
-    from .ctrv import CTRV
-    from .cv import ConstantVelocity
-    from .giot import GIoT
-    from .tot import ToT
-    from .trace import TRACE
-    from .uniform import UniformSampler
-
-    if name in GENERATOR_METHODS and proposer is None:
+    spec = strategy_spec(name, "method")
+    if spec.needs_proposer and proposer is None:
         raise ValueError(f"method {name!r} needs a proposer (e.g. make_proposer('offline'))")
-    if name == "trace":
-        if critic is None:
-            raise ValueError(
-                "method 'trace' needs the critic (trace_forecast.critic.load_critic()); "
-                "use 'trace-nocritic' to run the ablation explicitly"
-            )
-        return TRACE(world, proposer, critic, **kw)
-    if name == "trace-nocritic":
-        return TRACE(world, proposer, None, **kw)
-    table = {
-        "cot": CoT,
-        "giot": GIoT,
-        "tot": ToT,
-        "cv": ConstantVelocity,
-        "ctrv": CTRV,
-        "uniform": UniformSampler,
-    }
-    check_method(name, "method")
-    return table[name](world, proposer, **kw)
+    if spec.needs_critic and critic is None:
+        raise ValueError(
+            f"method {name!r} needs the critic (trace_forecast.critic.load_critic()); "
+            "use 'trace-nocritic' to run the ablation explicitly"
+        )
+    module, _, attr = spec.entry_point.partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    if spec.takes_critic:
+        return cls(world, proposer, critic if spec.needs_critic else None, **kw)
+    return cls(world, proposer, **kw)

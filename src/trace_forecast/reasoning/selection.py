@@ -11,17 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..kinematics import max_waypoint_distance
 
-def _max_sq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # Squared distances, maximised before the square root: the root of the max is the max of roots.
-    dx = a[:, None, :, 0] - b[None, :, :, 0]
-    dy = a[:, None, :, 1] - b[None, :, :, 1]
-    return (dx * dx + dy * dy).max(-1)
-
-
-def max_waypoint_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a (A, T, >=2)``, ``b (B, T, >=2)`` → ``(A, B)`` max over t of the position distance [m]."""
-    return np.sqrt(_max_sq(np.asarray(a, float), np.asarray(b, float)))
+# The metric itself lives with the kinematics (one definition; coverage's kernels are its fast
+# exact twin); re-exported here, where it has always been importable from.
+__all__ = ["farthest_point", "max_waypoint_distance", "select_n"]
 
 
 def farthest_point(traj: np.ndarray, n: int, first: int = 0) -> np.ndarray:
@@ -39,6 +33,7 @@ def farthest_point(traj: np.ndarray, n: int, first: int = 0) -> np.ndarray:
     x, y = np.ascontiguousarray(tr[..., 0]), np.ascontiguousarray(tr[..., 1])
 
     def sq_to(j: int) -> np.ndarray:
+        # max_waypoint_distance(traj, traj[j])², unrolled in place: one pick is the hot loop.
         dx = x - x[j]
         dx *= dx
         dy = y - y[j]

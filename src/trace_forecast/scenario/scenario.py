@@ -67,6 +67,7 @@ class Lane:
     direction: str  # forward | backward | both
     kind: str  # lane | channel
     speed_limit_mps: float | None
+    junction: bool = False  # a junction lane: no wrong-way verdict inside it (LaneSpec.junction)
 
     @cached_property
     def polygon(self) -> Polygon:
@@ -143,7 +144,6 @@ class Scenario:
 
     spec: ScenarioSpec
     source: str = ""
-    _extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     # Imported recorded traffic (CommonRoad files, docs/real-traffic.md); None for built-in tasks.
     recording: Recording | None = field(default=None, compare=False, repr=False)
     target_id: int | None = None  # the recorded vehicle that is the target
@@ -257,6 +257,7 @@ def _lane(s: LaneSpec) -> Lane:
         direction=s.direction,
         kind=s.kind,
         speed_limit_mps=s.speed_limit_mps,
+        junction=s.junction,
     )
 
 

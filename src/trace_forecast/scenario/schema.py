@@ -24,6 +24,7 @@ from pydantic import (
     Strict,
     ValidationError,
     field_validator,
+    model_serializer,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -99,6 +100,19 @@ class LaneSpec(_Model):
     direction: Literal["forward", "backward", "both"] = "forward"
     kind: Literal["lane", "channel"] = "lane"
     speed_limit_mps: Float | None = Field(default=None, gt=0)
+    # A lane of a junction box (the crossing and turning lanes of an intersection): still road,
+    # and its direction still tells a route which way it runs, but lanes cross one another there,
+    # so being "against" one of them is no violation (``road.wrong_way`` skips junction lanes).
+    junction: bool = False
+
+    @model_serializer(mode="wrap")
+    def _drop_default_junction(self, handler: Any) -> dict[str, Any]:
+        # Written only where set: a lane without it serialises (and hashes: bench variants, Γ*
+        # cache keys) exactly as before the field existed.
+        out = handler(self)
+        if not self.junction:
+            out.pop("junction", None)
+        return out
 
 
 class BackgroundSpec(_Model):

@@ -10,7 +10,8 @@ each observation time snapped to the ``dt_s`` grid, each lost with ``dropout_pro
 Gaussian position noise ``position_sigma_m`` truncated at ``gate_sigmas`` sigmas (resampled beyond:
 the true state is then always inside the world model's observation gate, so a true future is never
 flagged ``obs.inconsistent`` by construction). Update M_i (index ``i - 1`` here) is the i-th
-received observation after the first.
+received observation after the first. :class:`UpdateIndex` names both counts, so no caller
+converts one into the other by hand.
 """
 
 from __future__ import annotations
@@ -25,6 +26,49 @@ from ..core import Observation, StateEstimate
 from ..errors import InputError, TrajectoryError
 from ..observe.estimate import estimate_state
 from .policies import behaviour_by_name, simulate
+
+
+@dataclass(frozen=True, order=True)
+class UpdateIndex:
+    """One measurement update, counted both ways: ``zero_based`` (0 is M1; what an
+    :class:`Episode`'s methods and ``viz`` take) and :attr:`number` (1 is M1; what results.csv's
+    ``update`` column, run.json and the figures' titles show).
+
+    An :class:`Episode`'s methods accept an ``UpdateIndex`` wherever they take an index.
+    """
+
+    zero_based: int
+
+    def __post_init__(self) -> None:
+        z = self.zero_based
+        if isinstance(z, bool) or not isinstance(z, int | np.integer) or z < 0:
+            raise InputError(f"an update index is a whole number ≥ 0 (0 is M1), got {z!r}")
+        object.__setattr__(self, "zero_based", int(z))
+
+    @classmethod
+    def from_number(cls, number: int) -> UpdateIndex:
+        """The update M``number`` (1-based, as in results.csv's ``update`` column)."""
+        if isinstance(number, bool) or not isinstance(number, int | np.integer) or number < 1:
+            raise InputError(f"an update number is a whole number ≥ 1 (1 is M1), got {number!r}")
+        return cls(int(number) - 1)
+
+    @property
+    def number(self) -> int:
+        """1-based: 1 is M1."""
+        return self.zero_based + 1
+
+    @property
+    def label(self) -> str:
+        """``"M1"``, ``"M2"``, ..."""
+        return f"M{self.number}"
+
+    def __index__(self) -> int:
+        # So an UpdateIndex indexes a list of per-update values (Γ* per update, records) directly.
+        return self.zero_based
+
+
+def _zero_based(update_index: int | UpdateIndex) -> int:
+    return update_index.zero_based if isinstance(update_index, UpdateIndex) else update_index
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
@@ -56,7 +100,12 @@ class Episode:
     def n_updates(self) -> int:
         return len(self.update_times_s)
 
-    def _check(self, update_index: int) -> int:
+    def updates(self) -> tuple[UpdateIndex, ...]:
+        """Every update of the episode, M1 first."""
+        return tuple(UpdateIndex(j) for j in range(self.n_updates))
+
+    def _check(self, update_index: int | UpdateIndex) -> int:
+        update_index = _zero_based(update_index)
         if not 0 <= update_index < self.n_updates:
             raise TrajectoryError(
                 f"update_index {update_index} out of range: this episode has updates 0..{self.n_updates - 1}"
@@ -64,17 +113,17 @@ class Episode:
             )
         return round(self.update_times_s[update_index] / self.scenario.dt_s)
 
-    def update_step(self, update_index: int) -> int:
+    def update_step(self, update_index: int | UpdateIndex) -> int:
         """Grid index of update ``update_index`` (0 = M1)."""
         return self._check(update_index)
 
-    def observations_until(self, update_index: int) -> tuple[Observation, ...]:
+    def observations_until(self, update_index: int | UpdateIndex) -> tuple[Observation, ...]:
         """Ω(t) at update ``update_index`` (0 = M1): every observation up to and including it."""
         self._check(update_index)
-        t = self.update_times_s[update_index]
+        t = self.update_times_s[_zero_based(update_index)]
         return tuple(o for o in self.observations if o.t_s <= t + 1e-9)
 
-    def estimate(self, update_index: int) -> StateEstimate:
+    def estimate(self, update_index: int | UpdateIndex) -> StateEstimate:
         """ŝ at update ``update_index`` (0 = M1), from the last two observations."""
         lim = self.scenario.limits
         return estimate_state(
@@ -83,12 +132,12 @@ class Episode:
             max_speed_mps=lim.max_speed_mps,
         )
 
-    def true_future(self, update_index: int) -> np.ndarray:
+    def true_future(self, update_index: int | UpdateIndex) -> np.ndarray:
         """The target's true states ``(n_steps + 1, 4)`` from update ``update_index`` (0 = M1)."""
         k = self._check(update_index)
         return self.target[k : k + self.scenario.n_steps + 1].copy()
 
-    def observer_future(self, update_index: int) -> np.ndarray:
+    def observer_future(self, update_index: int | UpdateIndex) -> np.ndarray:
         """The observer's states ``(n_steps + 1, 4)`` over the same window."""
         k = self._check(update_index)
         return self.observer[k : k + self.scenario.n_steps + 1].copy()

@@ -15,7 +15,7 @@ per-episode uniform offset in ``[-time_jitter_s, +time_jitter_s]``). Schedules a
 and held constant outside their first and last times.
 
 Controls are ``[acceleration m/s², curvature 1/m]`` per step; :func:`simulate` integrates them with
-:func:`trace_forecast.sim.kinematics.arc_step`, which clips them to the target's limits, so every
+:func:`trace_forecast.kinematics.step`, which clips them to the target's limits, so every
 simulated trajectory is kinematically feasible by construction. Controllers are vectorised over a
 batch of B episodes of the same behaviour (each with its own time shift).
 """
@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
+from ..kinematics import arc_step, wrap_angle
 from ..scenario.schema import BehaviourSpec, PolicyParamsSpec
-from .kinematics import arc_step, wrap_angle
 
 # Controller gains per domain: the time constants scale with how fast the agent moves and turns.
 _GAINS = {

@@ -534,9 +534,8 @@ def record_run(
 
 
 # --- bench --record: one chosen (task, method, run) of a bench, recorded where it runs ------------
-# Like --transcript (cli/recording.py) the request travels in the environment, so it reaches the
-# bench's worker processes; the worker that runs the chosen episode writes the files itself.
-RECORD_ENV = "TRACE_FORECAST_RECORD"
+# The request travels in the bench's RunContext (bench/context.py, pickled with every job), so it
+# reaches the worker processes; the worker that runs the chosen episode writes the files itself.
 
 
 def parse_record_spec(spec: str) -> tuple[str, str, int]:
@@ -553,34 +552,26 @@ def parse_record_spec(spec: str) -> tuple[str, str, int]:
 
 def request_recording(
     scenario_id: str, method: str, run: int, *, rerun: Any = None, mcap: Any = None
-) -> None:
-    """Ask the bench to record (``scenario_id``, ``method``, ``run``) to these files."""
-    import json
-    import os
+) -> Any:
+    """The request to record (``scenario_id``, ``method``, ``run``) to these files: a
+    :class:`~trace_forecast.bench.context.RecordRequest` for the bench's ``RunContext``."""
+    from ..bench.context import RecordRequest
 
-    os.environ[RECORD_ENV] = json.dumps(
-        {
-            "task": scenario_id,
-            "method": method,
-            "run": int(run),
-            "rerun": str(Path(rerun).resolve()) if rerun else None,
-            "mcap": str(Path(mcap).resolve()) if mcap else None,
-        }
+    return RecordRequest(
+        task=scenario_id,
+        method=method,
+        run=int(run),
+        rerun=str(Path(rerun).resolve()) if rerun else None,
+        mcap=str(Path(mcap).resolve()) if mcap else None,
     )
 
 
-def recording_request(scenario_id: str, method: str, run: int) -> dict[str, Any] | None:
-    """The pending request if it names this episode, else None."""
-    import json
-    import os
-
-    raw = os.environ.get(RECORD_ENV)
-    if not raw:
-        return None
-    req = json.loads(raw)
-    if (req["task"], req["method"], int(req["run"])) != (scenario_id, method, int(run)):
-        return None
-    return req
+def recording_request(
+    scenario_id: str, method: str, run: int, context: Any = None
+) -> dict[str, Any] | None:
+    """The request of ``context`` (a RunContext) as a dict if it names this episode, else None."""
+    req = context.record_for(scenario_id, method, run) if context is not None else None
+    return None if req is None else req.as_dict()
 
 
 def write_requested(req: dict[str, Any], scenario: Any, run: Any, gts: Sequence[Any]) -> dict:

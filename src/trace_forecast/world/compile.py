@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from numba import njit
 from shapely.geometry import MultiPolygon, Polygon
 
 from ..scenario.scenario import Lane, Scenario
@@ -34,6 +35,9 @@ from ..scenario.scenario import Lane, Scenario
 # Layer indices; the kernels set map.* reason bits from them.
 LAYER_OFFROAD, LAYER_COLLISION, LAYER_RESTRICTED = 0, 1, 2
 _MAX_CELLS = 250_000  # bounds compile time and memory (a few MB)
+# How far [m] a part may reach beyond the leader's edge line and still join its group (a group
+# half-plane lies that much nearer the road than the leader's own edge; any value is sound).
+_GROUP_TOL_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -58,8 +62,10 @@ class MapArrays:
     cell_start: np.ndarray  # (nx*ny+1,) int64 CSR into cell_items
     cell_items: np.ndarray  # (N,) int64 part indices
     cell_full: np.ndarray  # (nx*ny,) int64 bitmask of layers covering the whole cell
-    cell_axis: np.ndarray  # (N, 4) per cell item: the part's edge that best separates the cell's
-    # centre from it: normal x, y, emax + margin_m, emin - margin_m (the kernels test it first)
+    cell_axis: np.ndarray  # (N, 8) per cell item: the part's edge that best separates the cell's
+    # centre from it: normal x, y, emax + margin_m, emin - margin_m (the kernels test it first);
+    # then its group (``group_cell_items``; set on a group's first item, zeros on the others):
+    # normal x, y, offset d [m] (every member part lies in {p . n <= d - margin_m}), size
     cell_bit: np.ndarray  # (N,) int64 per cell item: its reason bit, 1 << (5 + layer)
     sweep_reach_m: float = 0.0  # lists also cover a footprint centred this much outside the cell
 
@@ -230,6 +236,9 @@ def compile_map(
     items = np.concatenate(items_l) if items_l else empty
     edges = np.concatenate(edges_l) if edges_l else empty
     start, cell_items, order = _csr(n_cells, cells, items)
+    axis = np.c_[normals[edges], emax[edges] + margin_m, emin[edges] - margin_m][order]
+    bit = (1 << (5 + np.asarray(ring_layer, dtype=np.int64)[items]))[order]
+    perm, group = group_cell_items(start, cell_items, axis, bit, vstart, verts, margin_m)
     return MapArrays(
         box=box,
         cell_m=float(cell_m),
@@ -243,12 +252,60 @@ def compile_map(
         emin=emin,
         emax=emax,
         cell_start=start,
-        cell_items=cell_items,
+        cell_items=cell_items[perm],
         cell_full=full,
-        cell_axis=np.c_[normals[edges], emax[edges] + margin_m, emin[edges] - margin_m][order],
-        cell_bit=(1 << (5 + np.asarray(ring_layer, dtype=np.int64)[items]))[order],
+        cell_axis=np.ascontiguousarray(np.c_[axis[perm], group]),
+        cell_bit=bit[perm],
         sweep_reach_m=float(reach),
     )
+
+
+@njit(cache=True)
+def group_cell_items(start, items, axis, bit, vstart, verts, margin_m, tol_m=_GROUP_TOL_M):
+    """Groups of each cell's items for the kernels' swept-footprint proof: ``(perm, group)``.
+
+    Within a cell, in list order, an item not yet in a group leads one; it takes every later item
+    of the same layer whose part lies within ``tol_m`` beyond the leader's edge line (e.g. the
+    triangles along one kerb). The group's half-plane is the leader's edge normal with offset
+    ``d`` = the largest projection of any member's vertex plus ``margin_m``, so every member part
+    lies in ``{p . n <= d - margin_m}``: a hull beyond it touches none of them. ``perm`` reorders
+    the items so each group's members follow its leader; leaders keep the list order, so the
+    items of a cell stay sorted by layer (the fast path then finds the same first hit).
+    ``group (N, 4)``: on a leader normal x, y, ``d`` [m], the group size; zeros elsewhere."""
+    n = len(items)
+    perm = np.empty(n, dtype=np.int64)
+    group = np.zeros((n, 4))
+    taken = np.zeros(n, dtype=np.bool_)
+    pos = 0
+    for q in range(len(start) - 1):
+        j1 = start[q + 1]
+        for i in range(start[q], j1):
+            if taken[i]:
+                continue
+            gx, gy = axis[i, 0], axis[i, 1]
+            p = items[i]
+            d = -np.inf
+            for e in range(vstart[p], vstart[p + 1]):
+                d = max(d, verts[e, 0] * gx + verts[e, 1] * gy)
+            base = d
+            lead = pos
+            perm[pos] = i
+            pos += 1
+            for k in range(i + 1, j1):
+                if taken[k] or bit[k] != bit[i]:
+                    continue
+                pk = items[k]
+                s = -np.inf
+                for e in range(vstart[pk], vstart[pk + 1]):
+                    s = max(s, verts[e, 0] * gx + verts[e, 1] * gy)
+                if s <= base + tol_m:
+                    taken[k] = True
+                    perm[pos] = k
+                    pos += 1
+                    d = max(d, s)
+            group[lead, 0], group[lead, 1], group[lead, 2] = gx, gy, d + margin_m
+            group[lead, 3] = pos - lead
+    return perm, group
 
 
 @dataclass(frozen=True)
@@ -287,7 +344,10 @@ def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
             lane_of.append(li)
             flags.append((1 if j == 0 else 0) | (2 if j == len(seg) - 1 else 0))
         halfw.append(0.5 * lane.width_m)
-        direction.append({"forward": 1, "backward": -1}.get(lane.direction, 0))
+        # A junction lane has no direction for the wrong-way rule (crossing lanes overlap there).
+        direction.append(
+            0 if lane.junction else {"forward": 1, "backward": -1}.get(lane.direction, 0)
+        )
         channel.append(1 if lane.kind == "channel" else 0)
         speed.append(lane.speed_limit_mps if lane.speed_limit_mps else np.inf)
     seg_a = np.asarray(a, dtype=float).reshape(-1, 2)

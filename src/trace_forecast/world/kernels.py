@@ -97,6 +97,13 @@ def _wrap(a):
     return (a + _PI) % _TWO_PI - _PI
 
 
+@njit(cache=True, inline="always")
+def _reach(hl, hw, c, s, ux, uy):
+    """Half extent [m] along the unit axis (ux, uy) of a footprint of half length hl and half
+    width hw whose heading has cosine c and sine s (its projection is centre +- this)."""
+    return hl * abs(c * ux + s * uy) + hw * abs(c * uy - s * ux)
+
+
 @njit(cache=True)
 def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
                  part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
@@ -148,18 +155,29 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
     n_lanes = len(lane_hw)
     best = np.full(max(n_lanes, 1), np.inf)  # per-lane scratch: nearest segment's squared distance
     bseg = np.zeros(max(n_lanes, 1), dtype=np.int64)
-    found = np.zeros(max(n_lanes, 1), dtype=np.int64)  # per-point scratch: containing segments
     seg_e = np.empty((max(n_seg, 1), 4))  # segment vector, squared length, length [m, m, m^2, m]
     for j in range(n_seg):
         ex, ey = seg_b[j, 0] - seg_a[j, 0], seg_b[j, 1] - seg_a[j, 1]
         seg_e[j, 0], seg_e[j, 1], seg_e[j, 2] = ex, ey, ex * ex + ey * ey
         seg_e[j, 3] = math.sqrt(seg_e[j, 2])
+    # Per segment, what the lane rules read (one row: fewer dependent loads per waypoint):
+    # ex, ey, lane direction, channel (1.0 / 0.0), lane speed limit, ax, ay, length.
+    seg_p = np.empty((max(n_seg, 1), 8))
+    for j in range(n_seg):
+        lane = seg_lane[j]
+        seg_p[j, 0], seg_p[j, 1] = seg_e[j, 0], seg_e[j, 1]
+        seg_p[j, 2] = float(lane_dir[lane])
+        seg_p[j, 3] = 1.0 if lane_channel[lane] == 1 else 0.0
+        seg_p[j, 4] = lane_speed[lane]
+        seg_p[j, 5], seg_p[j, 6] = seg_a[j, 0], seg_a[j, 1]
+        seg_p[j, 7] = seg_e[j, 3]
     lx_lo, ly_lo, lx_hi, ly_hi = lbox[0], lbox[1], lbox[2], lbox[3]
     # Cell lookups multiply by the inverse (a division costs more than the rest of a lookup). It
     # can place a point within rounding of a cell border in the neighbour cell, which is safe:
     # cell lists and the "full" / "simple" flags are built with slack far above rounding.
     icell, ilcell = 1.0 / cell, 1.0 / lcell
     scs = np.empty((T, 2))  # per trajectory: sin, cos of each waypoint's heading
+    stp = np.empty((T, 2))  # per trajectory: chord [m] and heading change [rad] of step k-1 -> k
     for b in range(B):
         # A: sin / cos of every heading, and a cheap finiteness screen (independent iterations,
         # so the CPU overlaps the polynomial chains; one loop with everything would serialise).
@@ -208,6 +226,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 dx, dy = x - x0, y - y0
                 chord = math.sqrt(dx * dx + dy * dy)
                 dh = _wrap(traj[b, k, 2] - h0)
+                stp[k, 0], stp[k, 1] = chord, dh  # (C) reads them back: the same values
                 hd = 0.5 * dh
                 if abs(hd) <= 0.7853981633974483:  # the common case: no argument reduction
                     hs, hc = ksin(hd, 0.0), kcos(hd, 0.0)
@@ -280,22 +299,30 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 q = min(int((y - y_lo) * icell), ny - 1) * nx + min(int((x - x_lo) * icell), nx - 1)
             # Lanes (wrong way / oncoming lane, lane speed limits, Rule 9).
             if n_seg > 0 and not (fast and hit):
-                j0 = j1 = ql = 0
+                j0 = j1 = ql = f0 = f1 = 0
+                simple = False
                 if inside and not (x < lx_lo or x > lx_hi or y < ly_lo or y > ly_hi):
                     ql = min(int((y - ly_lo) * ilcell), lny - 1) * lnx + min(
                         int((x - lx_lo) * ilcell), lnx - 1
                     )
-                    j0, j1 = ls[ql], ls[ql + 1]
+                    # A simple cell (decided at compile time) lists the segments that contain
+                    # all of it: no need to read its candidate list (an empty one acts alike).
+                    simple = lsimple[ql] != 0
+                    if simple:
+                        f0, f1 = lin_s[ql], lin_s[ql + 1]
+                        j0, j1 = 0, 1
+                    else:
+                        j0, j1 = ls[ql], ls[ql + 1]
+                        f0, f1 = j0, j1
                 if j0 == j1:
                     run = 0
                 else:
-                    # The segment of each lane that contains the point (its nearest such one).
-                    nf = 0
-                    if lsimple[ql]:  # decided per cell at compile time
-                        for j in range(lin_s[ql], lin_s[ql + 1]):
-                            found[nf] = lin_i[j]
-                            nf += 1
-                    else:
+                    directed = False
+                    agree = False
+                    r9 = False
+                    vlim = -1.0
+                    if not simple:
+                        # The segment of each lane that contains the point (its nearest one).
                         for j in range(j0, j1):
                             sg = li[j]
                             ax, ay = seg_a[sg, 0], seg_a[sg, 1]
@@ -311,32 +338,30 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                             if d2 <= lane_hw[lane] * lane_hw[lane] and d2 < best[lane]:
                                 best[lane] = d2
                                 bseg[lane] = sg
-                        for j in range(j0, j1):
+                    for j in range(f0, f1):
+                        if simple:
+                            sg = lin_i[j]
+                        else:
                             lane = seg_lane[li[j]]
                             if best[lane] == np.inf:
                                 continue
                             best[lane] = np.inf  # reset the scratch; each lane is handled once
-                            found[nf] = bseg[lane]
-                            nf += 1
-                    directed = False
-                    agree = False
-                    r9 = False
-                    vlim = -1.0
-                    for j in range(nf):
-                        sg = found[j]
-                        lane = seg_lane[sg]
-                        ax, ay = seg_a[sg, 0], seg_a[sg, 1]
-                        ex, ey = seg_e[sg, 0], seg_e[sg, 1]
+                            sg = bseg[lane]
+                        # seg_p: ex, ey, direction, channel, speed limit, ax, ay, length
+                        ex, ey = seg_p[sg, 0], seg_p[sg, 1]
                         along = ch * ex + sh * ey
-                        if lane_dir[lane] != 0:
+                        dirl = seg_p[sg, 2]
+                        if dirl != 0.0:
                             directed = True
-                            if along * lane_dir[lane] >= 0.0:
+                            if along * dirl >= 0.0:
                                 agree = True
-                        if lane_channel[lane] == 1:
-                            left = (ex * (y - ay) - ey * (x - ax)) / seg_e[sg, 3]
+                        if seg_p[sg, 3] != 0.0:
+                            left = (ex * (y - seg_p[sg, 6]) - ey * (x - seg_p[sg, 5])) / seg_p[
+                                sg, 7
+                            ]
                             if (left if along >= 0.0 else -left) > r9_tol:
                                 r9 = True
-                        vlim = max(vlim, lane_speed[lane])
+                        vlim = max(vlim, seg_p[sg, 4])
                     if vlim >= 0.0 and v > vlim * (1.0 + rel) + 1e-9:
                         hit |= SPEED
                     if r9 and r9_on:
@@ -358,8 +383,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                     x0, y0, h0 = traj[b, k - 1, 0], traj[b, k - 1, 1], traj[b, k - 1, 2]
                     ac, as_ = scs[k - 1, 1], scs[k - 1, 0]
                     ddx, ddy = x - x0, y - y0
-                    chord = math.sqrt(ddx * ddx + ddy * ddy)
-                    dh = _wrap(traj[b, k, 2] - h0)
+                    chord, dh = stp[k, 0], stp[k, 1]  # from (B), which judged every step < first
                     half = 0.5 * abs(dh)
                     # An upper bound of the arc length (x / sin x <= 1 + x^2 / 5 for x <= 1).
                     arc = (
@@ -378,60 +402,79 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                         g = (arc + (rad - m) * abs(dh)) * abs(dh) / 8.0 + m
                         rr0 = rad + 0.5 * chord + g
                         proven = True
-                        for j in range(cs[qm], cs[qm + 1]):
-                            lb = cbit[j]
-                            if bits & lb:
+                        # Groups first (compile.py, ``group_cell_items``): one half-plane that
+                        # holds every member part of one layer; only where the grown hull is not
+                        # beyond it are the members tried one by one.
+                        j, j_end = cs[qm], cs[qm + 1]
+                        while j < j_end:
+                            gsz = int(cax[j, 7])
+                            if bits & cbit[j]:
+                                j += gsz
                                 continue  # this layer is already known to be hit
-                            nx_, ny_ = cax[j, 0], cax[j, 1]
-                            pa, pb = x0 * nx_ + y0 * ny_, x * nx_ + y * ny_
-                            lo_, hi_ = min(pa, pb) - g, max(pa, pb) + g
-                            if lo_ - rad > cax[j, 2] or hi_ + rad < cax[j, 3]:
-                                continue  # even the footprints' circumcircles are apart
-                            ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
-                            rb = hl * abs(ch * nx_ + sh * ny_) + hw * abs(ch * ny_ - sh * nx_)
-                            if (
-                                min(pa - ra, pb - rb) - g > cax[j, 2]
-                                or max(pa + ra, pb + rb) + g < cax[j, 3]
-                            ):
+                            gx, gy, gd = cax[j, 4], cax[j, 5], cax[j, 6]
+                            pa, pb = x0 * gx + y0 * gy, x * gx + y * gy
+                            if min(pa, pb) - g - rad > gd:
+                                j += gsz
+                                continue  # even the footprints' circumcircles are beyond it
+                            ra = _reach(hl, hw, ac, as_, gx, gy)
+                            rb = _reach(hl, hw, ch, sh, gx, gy)
+                            if min(pa - ra, pb - rb) - g > gd:
+                                j += gsz
                                 continue
-                            p = ci[j]
-                            qx, qy = mx - part_circle[p, 0], my - part_circle[p, 1]
-                            rr = rr0 + part_circle[p, 2]
-                            if qx * qx + qy * qy > rr * rr:
-                                continue
-                            apart = False
-                            for ee in range(part_vstart[p], part_vstart[p + 1]):
-                                nx_, ny_ = normals[ee, 0], normals[ee, 1]
+                            for jj in range(j, j + gsz):  # each member: the old proof
+                                nx_, ny_ = cax[jj, 0], cax[jj, 1]
                                 pa, pb = x0 * nx_ + y0 * ny_, x * nx_ + y * ny_
-                                ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
-                                rb = hl * abs(ch * nx_ + sh * ny_) + hw * abs(ch * ny_ - sh * nx_)
+                                lo_, hi_ = min(pa, pb) - g, max(pa, pb) + g
+                                if lo_ - rad > cax[jj, 2] or hi_ + rad < cax[jj, 3]:
+                                    continue  # even the footprints' circumcircles are apart
+                                ra = _reach(hl, hw, ac, as_, nx_, ny_)
+                                rb = _reach(hl, hw, ch, sh, nx_, ny_)
                                 if (
-                                    min(pa - ra, pb - rb) - g > emax[ee] + m
-                                    or max(pa + ra, pb + rb) + g < emin[ee] - m
+                                    min(pa - ra, pb - rb) - g > cax[jj, 2]
+                                    or max(pa + ra, pb + rb) + g < cax[jj, 3]
                                 ):
-                                    apart = True
-                                    break
-                            if not apart:
-                                # The end footprints' own axes (a kerb's triangles often need them).
-                                for t in range(4):
-                                    c_, s_ = (ac, as_) if t < 2 else (ch, sh)
-                                    ux, uy = (c_, s_) if t % 2 == 0 else (-s_, c_)
-                                    pa, pb = x0 * ux + y0 * uy, x * ux + y * uy
-                                    ra = hl * abs(ac * ux + as_ * uy) + hw * abs(ac * uy - as_ * ux)
-                                    rb = hl * abs(ch * ux + sh * uy) + hw * abs(ch * uy - sh * ux)
-                                    vlo, vhi = np.inf, -np.inf
-                                    for ee in range(part_vstart[p], part_vstart[p + 1]):
-                                        pv = verts[ee, 0] * ux + verts[ee, 1] * uy
-                                        vlo, vhi = min(vlo, pv), max(vhi, pv)
+                                    continue
+                                p = ci[jj]
+                                qx, qy = mx - part_circle[p, 0], my - part_circle[p, 1]
+                                rr = rr0 + part_circle[p, 2]
+                                if qx * qx + qy * qy > rr * rr:
+                                    continue
+                                apart = False
+                                for ee in range(part_vstart[p], part_vstart[p + 1]):
+                                    nx_, ny_ = normals[ee, 0], normals[ee, 1]
+                                    pa, pb = x0 * nx_ + y0 * ny_, x * nx_ + y * ny_
+                                    ra = _reach(hl, hw, ac, as_, nx_, ny_)
+                                    rb = _reach(hl, hw, ch, sh, nx_, ny_)
                                     if (
-                                        min(pa - ra, pb - rb) - g > vhi + m
-                                        or max(pa + ra, pb + rb) + g < vlo - m
+                                        min(pa - ra, pb - rb) - g > emax[ee] + m
+                                        or max(pa + ra, pb + rb) + g < emin[ee] - m
                                     ):
                                         apart = True
                                         break
-                            if not apart:
-                                proven = False
+                                if not apart:
+                                    # The end footprints' own axes (a kerb's triangles often need them).
+                                    for t in range(4):
+                                        c_, s_ = (ac, as_) if t < 2 else (ch, sh)
+                                        ux, uy = (c_, s_) if t % 2 == 0 else (-s_, c_)
+                                        pa, pb = x0 * ux + y0 * uy, x * ux + y * uy
+                                        ra = _reach(hl, hw, ac, as_, ux, uy)
+                                        rb = _reach(hl, hw, ch, sh, ux, uy)
+                                        vlo, vhi = np.inf, -np.inf
+                                        for ee in range(part_vstart[p], part_vstart[p + 1]):
+                                            pv = verts[ee, 0] * ux + verts[ee, 1] * uy
+                                            vlo, vhi = min(vlo, pv), max(vhi, pv)
+                                        if (
+                                            min(pa - ra, pb - rb) - g > vhi + m
+                                            or max(pa + ra, pb + rb) + g < vlo - m
+                                        ):
+                                            apart = True
+                                            break
+                                if not apart:
+                                    proven = False
+                                    break
+                            if not proven:
                                 break
+                            j += gsz
             if not (fast and hit) and not proven:
                 hits = 0
                 if not inside:
@@ -448,7 +491,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                             # (stored with the item: one memory access, usually decisive).
                             nx_, ny_ = cax[j, 0], cax[j, 1]
                             proj = x * nx_ + y * ny_
-                            r = hl * abs(ch * nx_ + sh * ny_) + hw * abs(ch * ny_ - sh * nx_)
+                            r = _reach(hl, hw, ch, sh, nx_, ny_)
                             if proj - r > cax[j, 2] or proj + r < cax[j, 3]:
                                 continue
                             p = ci[j]
@@ -462,7 +505,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                             for e in range(e0, e1):
                                 nx_, ny_ = normals[e, 0], normals[e, 1]
                                 proj = x * nx_ + y * ny_
-                                r = hl * abs(ch * nx_ + sh * ny_) + hw * abs(ch * ny_ - sh * nx_)
+                                r = _reach(hl, hw, ch, sh, nx_, ny_)
                                 if proj - r > emax[e] + m or proj + r < emin[e] - m:
                                     apart = True
                                     break
@@ -509,8 +552,8 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                             # Projections of the hull = hull of the two footprints'.
                             nx_, ny_ = cax[j, 0], cax[j, 1]
                             pa, pb = ax * nx_ + ay * ny_, bx * nx_ + by * ny_
-                            ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
-                            rb = hl * abs(bc * nx_ + bs * ny_) + hw * abs(bc * ny_ - bs * nx_)
+                            ra = _reach(hl, hw, ac, as_, nx_, ny_)
+                            rb = _reach(hl, hw, bc, bs, nx_, ny_)
                             if (
                                 min(pa - ra, pb - rb) > cax[j, 2]
                                 or max(pa + ra, pb + rb) < cax[j, 3]
@@ -526,8 +569,8 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                             for ee in range(e0, e1):
                                 nx_, ny_ = normals[ee, 0], normals[ee, 1]
                                 pa, pb = ax * nx_ + ay * ny_, bx * nx_ + by * ny_
-                                ra = hl * abs(ac * nx_ + as_ * ny_) + hw * abs(ac * ny_ - as_ * nx_)
-                                rb = hl * abs(bc * nx_ + bs * ny_) + hw * abs(bc * ny_ - bs * nx_)
+                                ra = _reach(hl, hw, ac, as_, nx_, ny_)
+                                rb = _reach(hl, hw, bc, bs, nx_, ny_)
                                 if (
                                     min(pa - ra, pb - rb) > emax[ee] + m
                                     or max(pa + ra, pb + rb) < emin[ee] - m
@@ -604,8 +647,8 @@ def _hull_apart(ax, ay, ac, as_, bx, by, bc, bs, hl, hw, m, verts, e0, e1):
                 continue
             ux, uy = -cy / ln, cx / ln
         pa, pb = ax * ux + ay * uy, bx * ux + by * uy
-        ra = hl * abs(ac * ux + as_ * uy) + hw * abs(ac * uy - as_ * ux)
-        rb = hl * abs(bc * ux + bs * uy) + hw * abs(bc * uy - bs * ux)
+        ra = _reach(hl, hw, ac, as_, ux, uy)
+        rb = _reach(hl, hw, bc, bs, ux, uy)
         vmin, vmax = np.inf, -np.inf
         for e in range(e0, e1):
             pv = verts[e, 0] * ux + verts[e, 1] * uy

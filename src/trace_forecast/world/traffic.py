@@ -102,9 +102,19 @@ def _row(v: Any, feasible: bool | None, reasons: list[str], first: int) -> dict[
     }
 
 
-def draw_worst(path: str | Path, result: dict[str, Any], out: str | Path, n: int = 4) -> Path:
+def draw_worst(
+    path: str | Path,
+    result: dict[str, Any],
+    out: str | Path,
+    n: int = 4,
+    at: dict[int, int] | None = None,
+) -> Path:
     """A PNG of the map with the rejected vehicles (up to ``n``; the earliest violations first):
-    smoothed track, raw track, the footprint at the first violation and the other vehicles there."""
+    smoothed track, raw track, the footprint at the first violation and the other vehicles there.
+    Junction lanes (undirected, drawn with two-headed arrows) are shaded.
+
+    ``at``: instead, draw these vehicles (id → step counted from the vehicle's first state),
+    whatever their verdict (e.g. an accepted turn through a junction)."""
     from ..scenario.commonroad import imported_file, load_commonroad
     from ..viz.layers import STYLE, draw_footprint, draw_map
     from ..viz.render import _mpl
@@ -112,9 +122,13 @@ def draw_worst(path: str | Path, result: dict[str, Any], out: str | Path, n: int
     Figure, Canvas, patches = _mpl()
     p = str(path)
     _, rec, _, _ = imported_file(p)
-    bad = [r for r in result["vehicles"] if r["feasible"] is False]
-    bad.sort(key=lambda r: (r["first_violation_step"], r["id"]))
-    bad = bad[:n]
+    if at is not None:
+        rows = {r["id"]: r for r in result["vehicles"]}
+        bad = [{**rows[i], "draw_step": int(k)} for i, k in at.items()]
+    else:
+        bad = [r for r in result["vehicles"] if r["feasible"] is False]
+        bad.sort(key=lambda r: (r["first_violation_step"], r["id"]))
+        bad = bad[:n]
     k = max(len(bad), 1)
     fig = Figure(figsize=(6.5 * k, 6.5))
     Canvas(fig)
@@ -129,12 +143,21 @@ def draw_worst(path: str | Path, result: dict[str, Any], out: str | Path, n: int
             quiet.setLevel(was)
         ax.set_facecolor(STYLE["road"]["land"])
         draw_map(ax, patches, sc, STYLE["road"])
+        for lane in sc.lanes:
+            if lane.junction:  # a junction lanelet (scenario/commonroad/roadmap.py)
+                g = lane.polygon
+                for part in getattr(g, "geoms", [g]):
+                    ax.add_patch(
+                        patches.Polygon(np.asarray(part.exterior.coords), closed=True,
+                                        facecolor="#f2c14e", alpha=0.18, edgecolor="none",
+                                        zorder=2.3)
+                    )  # fmt: skip
         if not bad:
             ax.set_title(f"{result['file']}: every vehicle accepted")
             continue
         r = bad[i]
         v = rec.vehicle(r["id"])
-        j = max(r["first_violation_step"], 0)
+        j = max(r.get("draw_step", r["first_violation_step"]), 0)
         ax.plot(*v.raw[:, :2].T, ".", ms=3, color="#ff8c00", label="raw", zorder=6)
         ax.plot(*v.states[:, :2].T, "-", lw=1.5, color="#d62728", label="smoothed", zorder=7)
         draw_footprint(ax, patches, v.states[j], v.length_m, v.width_m, "#d62728", str(v.id), 0.0)
@@ -151,9 +174,10 @@ def draw_worst(path: str | Path, result: dict[str, Any], out: str | Path, n: int
         ax.set_ylim(c[1] - 20, c[1] + 20)
         ax.set_aspect("equal")
         ax.legend(loc="lower left", fontsize=8)
+        verdict = ", ".join(r["reasons"]) if r["reasons"] else "accepted"
+        when = "first violation at" if "draw_step" not in r else "drawn at"
         ax.set_title(
-            f"{result['file']} vehicle {v.id}: {', '.join(r['reasons'])}\n"
-            f"first violation at step {j} (t = {t:.1f} s)",
+            f"{result['file']} vehicle {v.id}: {verdict}\n{when} step {j} (t = {t:.1f} s)",
             fontsize=9,
         )
     out = Path(out)

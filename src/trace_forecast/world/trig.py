@@ -58,13 +58,8 @@ def kcos(x, y):
 
 
 @njit(cache=True, inline="always")
-def sincos(x):
-    """``(sin x, cos x)``, each within 1 ulp (libm for |x| >= 1e5 or non-finite x)."""
-    if not abs(x) < 1e5:
-        return math.sin(x), math.cos(x)
-    # Nearest integer to x / (pi/2); 0 for |x| <= pi/4, where the reduction below is exact.
-    fn = x * _INVPIO2 + _TOINT - _TOINT
-    n = int(fn)
+def _reduced_sincos(x, fn):
+    """``(sin r, cos r)`` of r = x - fn pi/2 (fn the nearest integer to x / (pi/2), |fn| < 2^17)."""
     # Two rounds of Cody-Waite: fn * _PIO2_1 is exact (33-bit pieces, |fn| < 2^17).
     r = x - fn * _PIO2_1
     w = fn * _PIO2_2
@@ -73,8 +68,18 @@ def sincos(x):
     w = fn * _PIO2_2T - ((t - r) - w)
     y0 = r - w
     y1 = (r - y0) - w
-    s = ksin(y0, y1)
-    c = kcos(y0, y1)
+    return ksin(y0, y1), kcos(y0, y1)
+
+
+@njit(cache=True, inline="always")
+def sincos(x):
+    """``(sin x, cos x)``, each within 1 ulp (libm for |x| >= 1e5 or non-finite x)."""
+    if not abs(x) < 1e5:
+        return math.sin(x), math.cos(x)
+    # Nearest integer to x / (pi/2); 0 for |x| <= pi/4, where the reduction below is exact.
+    fn = x * _INVPIO2 + _TOINT - _TOINT
+    n = int(fn)
+    s, c = _reduced_sincos(x, fn)
     # Quadrant n mod 4 without branches (random headings would mispredict them).
     swap = (n & 1) != 0
     sign_s = 1.0 - (n & 2)
@@ -87,15 +92,7 @@ def sincos_bounded(x):
     """:func:`sincos` for |x| < 1e5 only (the caller screens the rest), branch-free and in floats
     so that a loop over headings can vectorise; bit-identical to :func:`sincos` there."""
     fn = x * _INVPIO2 + _TOINT - _TOINT
-    r = x - fn * _PIO2_1
-    w = fn * _PIO2_2
-    t = r
-    r = t - w
-    w = fn * _PIO2_2T - ((t - r) - w)
-    y0 = r - w
-    y1 = (r - y0) - w
-    s = ksin(y0, y1)
-    c = kcos(y0, y1)
+    s, c = _reduced_sincos(x, fn)
     q = fn - 4.0 * math.floor(0.25 * fn)  # quadrant, 0..3
     swap = q == 1.0 or q == 3.0
     so = c if swap else s

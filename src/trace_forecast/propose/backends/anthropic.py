@@ -11,38 +11,20 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from ...errors import require
 from ..parse import ANSWER_SCHEMA
-from ..vlm import Call, RawAnswer, VLMProposer
+from ..vlm import Call, RawAnswer
+from .openai_compat import SdkProposer
 
 TOOL_NAME = "submit_trajectories"
 
 
-class AnthropicProposer(VLMProposer):
+class AnthropicProposer(SdkProposer):
     """``anthropic:MODEL``; see :class:`~trace_forecast.propose.vlm.VLMProposer` for the arguments."""
 
     provider = "anthropic"
     default_key_env = "ANTHROPIC_API_KEY"
-
-    def _sdk(self) -> Any:
-        return require("anthropic", "vlm", "the anthropic:MODEL backend")
-
-    def _create_client(self) -> Any:
-        return self._sdk().Anthropic(
-            base_url=self.base_url,
-            api_key=self._api_key(),
-            timeout=self.timeout_s,
-            max_retries=0,
-        )
-
-    def _timeout_types(self) -> tuple[type[BaseException], ...]:
-        return (self._sdk().APITimeoutError, TimeoutError)
-
-    def _connection_types(self) -> tuple[type[BaseException], ...]:
-        return (self._sdk().APIConnectionError, ConnectionError)
-
-    def _invalid_types(self) -> tuple[type[BaseException], ...]:
-        return (self._sdk().APIResponseValidationError, ValueError)
+    sdk_module = "anthropic"
+    client_class = "Anthropic"
 
     def _complete(self, call: Call, use_schema: bool) -> RawAnswer:
         content: list[dict[str, Any]] = []

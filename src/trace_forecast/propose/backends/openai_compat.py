@@ -15,17 +15,20 @@ from ..parse import ANSWER_SCHEMA
 from ..vlm import Call, RawAnswer, VLMProposer
 
 
-class OpenAICompatProposer(VLMProposer):
-    """``openai:MODEL``; see :class:`~trace_forecast.propose.vlm.VLMProposer` for the arguments."""
+class SdkProposer(VLMProposer):
+    """A backend over a vendor SDK of the ``openai`` package's shape, which ``anthropic`` shares
+    (one generator writes both): a client class taking ``base_url``, ``api_key``, ``timeout`` and
+    ``max_retries``, and the exception classes ``APITimeoutError``, ``APIConnectionError`` and
+    ``APIResponseValidationError``. A subclass names the SDK and its client class."""
 
-    provider = "openai"
-    default_key_env = "OPENAI_API_KEY"
+    sdk_module = ""  # the package to import, e.g. "openai"
+    client_class = ""  # its client class, e.g. "OpenAI"
 
     def _sdk(self) -> Any:
-        return require("openai", "vlm", "the openai:MODEL backend")
+        return require(self.sdk_module, "vlm", f"the {self.provider}:MODEL backend")
 
     def _create_client(self) -> Any:
-        return self._sdk().OpenAI(
+        return getattr(self._sdk(), self.client_class)(
             base_url=self.base_url,
             api_key=self._api_key(),
             timeout=self.timeout_s,
@@ -40,6 +43,15 @@ class OpenAICompatProposer(VLMProposer):
 
     def _invalid_types(self) -> tuple[type[BaseException], ...]:
         return (self._sdk().APIResponseValidationError, ValueError)
+
+
+class OpenAICompatProposer(SdkProposer):
+    """``openai:MODEL``; see :class:`~trace_forecast.propose.vlm.VLMProposer` for the arguments."""
+
+    provider = "openai"
+    default_key_env = "OPENAI_API_KEY"
+    sdk_module = "openai"
+    client_class = "OpenAI"
 
     def _hosted(self) -> bool:
         return self.base_url is None or urlparse(self.base_url).hostname == "api.openai.com"

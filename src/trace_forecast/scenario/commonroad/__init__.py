@@ -37,6 +37,10 @@ log = logging.getLogger(__name__)
 # parameters_vehicle2 (BMW 320i): 4.508 m x 1.610 m.
 EGO_FOOTPRINT_M = (4.508, 1.610)
 
+# (file, target) pairs whose default choice was already named in this process: the bench and the
+# CLI load one file several times (resolving tasks, budgets, each run), and one line says it.
+_ANNOUNCED: set[tuple[str, int]] = set()
+
 __all__ = ["imported_file", "is_commonroad_path", "load_commonroad", "read_commonroad"]
 
 
@@ -108,7 +112,7 @@ def load_commonroad(
     Args:
         path: the file (2018a/b or 2020a).
         target_id: the recorded dynamic obstacle to forecast; default: the longest track (the
-            choice is logged).
+            choice is logged, once per file and process).
         observer_id: a recorded vehicle as the observer; default: the planning problem's ego (if
             the file has one, moving in a straight line from its initial state to the centre of
             its goal, at the speed that arrives at the middle of the goal's time interval), else
@@ -123,7 +127,10 @@ def load_commonroad(
         rec.vehicle(observer_id)  # a clear error naming the known ids
     if target_id is None:
         target_id, why = default_target(rec, observer_id)
-        log.warning("%s: target %d chosen by default: %s", Path(p).name, target_id, why)
+        said = (str(Path(p).resolve()), int(target_id))
+        if said not in _ANNOUNCED:
+            _ANNOUNCED.add(said)
+            log.warning("%s: target %d chosen by default: %s", Path(p).name, target_id, why)
     tgt = rec.vehicle(target_id)
     if observer_id is not None and int(observer_id) == tgt.id:
         raise ScenarioError(p, "--observer", "the observer must be another vehicle than the target")

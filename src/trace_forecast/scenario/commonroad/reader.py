@@ -90,6 +90,17 @@ class CRPlanningProblem:
 
 
 @dataclass(frozen=True)
+class CRIncoming:
+    """One incoming of an intersection (2020a): its lanelets and their successors by turn."""
+
+    id: int
+    lanelets: tuple[int, ...]
+    successors_right: tuple[int, ...] = ()
+    successors_straight: tuple[int, ...] = ()
+    successors_left: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
 class CRFile:
     """What was read from one file."""
 
@@ -100,6 +111,8 @@ class CRFile:
     lanelets: tuple[CRLanelet, ...]
     obstacles: tuple[CRObstacle, ...]
     planning_problems: tuple[CRPlanningProblem, ...] = field(default=())
+    # 2020a ``<intersection>`` elements (2018 files have none): one tuple of incomings each.
+    intersections: tuple[tuple[CRIncoming, ...], ...] = field(default=())
 
 
 class _Ctx:
@@ -222,6 +235,10 @@ def read_commonroad(path: str | Path) -> CRFile:
     if dup is not None:
         raise ctx.fail(f"obstacle[id={dup}]", "two obstacles share this id; ids must be unique")
     problems = tuple(_planning_problem(ctx, el) for el in root.findall("planningProblem"))
+    crossings = tuple(
+        tuple(_incoming(ctx, inc) for inc in el.findall("incoming"))
+        for el in root.findall("intersection")
+    )
     return CRFile(
         path=name,
         version=version,
@@ -230,6 +247,23 @@ def read_commonroad(path: str | Path) -> CRFile:
         lanelets=lanelets,
         obstacles=tuple(obstacles),
         planning_problems=problems,
+        intersections=crossings,
+    )
+
+
+def _incoming(ctx: _Ctx, el: ET.Element) -> CRIncoming:
+    iid = _int_id(ctx, el, "intersection.incoming")
+    where = f"incoming[id={iid}]"
+
+    def refs(tag: str) -> tuple[int, ...]:
+        return tuple(ctx.ref(r, f"{where}.{tag}") for r in el.findall(tag))
+
+    return CRIncoming(
+        id=iid,
+        lanelets=refs("incomingLanelet"),
+        successors_right=refs("successorsRight"),
+        successors_straight=refs("successorsStraight"),
+        successors_left=refs("successorsLeft"),
     )
 
 

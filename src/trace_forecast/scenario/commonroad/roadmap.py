@@ -7,7 +7,8 @@
   tolerance ``tolerance_m``. docs/real-traffic.md ("The map") gives the defaults and the evidence.
 * **Lanes**: one per lanelet, centre line = mean of the bounds, width = median bound distance,
   direction ``forward`` (lanelet points run in the driving direction; an opposite-direction
-  neighbour is its own lanelet with its points the other way round).
+  neighbour is its own lanelet with its points the other way round) -- except the lanelets of a
+  junction (:func:`junction_lanelets`: their centre line crosses another's), which are ``both``.
 * **Obstacles**: static obstacles' shapes.
 """
 
@@ -110,8 +111,79 @@ def navigable_road(cr: CRFile, tol: MapTolerance) -> list[Polygon]:
     return out
 
 
+# Two lanelets whose centre lines cross at this angle or more (as lines, 0-90 deg) belong to a
+# junction. Lanelets that merge or diverge (turn pockets, lane splits) meet at up to 28 deg on the
+# three NGSIM files, lanelets inside the intersection boxes cross at 30-90 deg, and every threshold
+# from 28 to 72 deg gives the same junction lanelets on all three; 45 deg is the middle of 0-90.
+JUNCTION_CROSSING_DEG = 45.0
+_JOINT_M = 1.0  # a contact within this of one lanelet's end and the other's start is a joint [m]
+
+
+def _direction_at(center: np.ndarray, q: np.ndarray) -> float:
+    """The centre line's direction [rad] at its segment nearest the point ``q``."""
+    a, b = center[:-1], center[1:]
+    e = b - a
+    n = np.maximum(np.einsum("ij,ij->i", e, e), 1e-18)
+    t = np.clip(np.einsum("ij,ij->i", q - a, e) / n, 0.0, 1.0)
+    d = np.hypot(*(a + t[:, None] * e - q).T)
+    d[n <= 1e-18] = np.inf
+    k = int(np.argmin(d))
+    return math.atan2(float(e[k, 1]), float(e[k, 0]))
+
+
+def junction_lanelets(
+    cr: CRFile, min_crossing_deg: float = JUNCTION_CROSSING_DEG
+) -> frozenset[int]:
+    """The lanelets of junctions: those whose centre line crosses another lanelet's centre line
+    at ``min_crossing_deg`` or more (the angle between the two lines, 0-90 deg).
+
+    Inside an intersection box the turning and crossing lanelets of every approach overlap, so a
+    point there lies in lanelets of several driving directions and a driver who takes a turn on
+    a tighter arc than the mapped one is "against" the crossing lanelets around it. There the
+    direction of travel is set by the route through the box, not by the position: these
+    lanelets are imported as junction lanes (``LaneSpec.junction``: still road, still directed for
+    a route, but exempt from ``road.wrong_way``). A contact where one lanelet ends and
+    the other starts (a successor joint) is not a crossing. Pure geometry, so 2018 files (no
+    ``<intersection>`` element) are handled as 2020a ones; on Peachtree (2020a) the result equals
+    the successors of the ``<intersection>``'s straight and left successor lanelets
+    (``tests/test_junction_lanes.py``).
+    """
+    lines = {}
+    for ll in cr.lanelets:
+        c = ll.center
+        keep = np.r_[True, np.hypot(*np.diff(c, axis=0).T) > 1e-6]
+        if keep.sum() >= 2:
+            lines[ll.id] = (c[keep], shapely.LineString(c[keep]))
+    ids = list(lines)
+    tree = shapely.STRtree([lines[i][1] for i in ids])
+    lo = math.radians(min_crossing_deg)
+    out: set[int] = set()
+    for a_i, b_i in zip(
+        *tree.query([lines[i][1] for i in ids], predicate="intersects"), strict=True
+    ):
+        if a_i >= b_i:
+            continue
+        (ca, la), (cb, lb) = lines[ids[a_i]], lines[ids[b_i]]
+        x = la.intersection(lb)
+        pts = shapely.get_coordinates(x)  # contact points (vertices of any shared piece)
+        for q in pts:
+            joint = (np.hypot(*(q - ca[-1])) < _JOINT_M and np.hypot(*(q - cb[0])) < _JOINT_M) or (
+                np.hypot(*(q - cb[-1])) < _JOINT_M and np.hypot(*(q - ca[0])) < _JOINT_M
+            )
+            if joint:
+                continue
+            d = abs(
+                (_direction_at(ca, q) - _direction_at(cb, q) + math.pi) % (2 * math.pi) - math.pi
+            )
+            if min(d, math.pi - d) >= lo - 1e-12:
+                out.update((ids[a_i], ids[b_i]))
+                break
+    return frozenset(out)
+
+
 def lane_items(cr: CRFile) -> list[dict]:
-    """One lane per lanelet (schema ``LaneSpec`` fields)."""
+    """One lane per lanelet (schema ``LaneSpec`` fields); junction lanelets are flagged ``junction``."""
+    junction = junction_lanelets(cr)
     out = []
     for ll in cr.lanelets:
         c = ll.center
@@ -126,6 +198,7 @@ def lane_items(cr: CRFile) -> list[dict]:
                 "centerline": [[float(x), float(y)] for x, y in c],
                 "width_m": max(w, 0.1),
                 "direction": "forward",
+                "junction": ll.id in junction,
                 "kind": "lane",
             }
         )
