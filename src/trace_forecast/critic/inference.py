@@ -123,11 +123,19 @@ class CounterfactualCritic:
             raise TrajectoryError("parents contain non-finite values; drop them before the critic")
         return p
 
-    def noise(self, parents: np.ndarray, t0_s: float | np.ndarray) -> np.ndarray | None:
-        """The per-head latent draws ``(B, K, noise_dim)`` for a call, or None without a noise input.
+    def noise(
+        self,
+        parents: np.ndarray,
+        t0_s: float | np.ndarray,
+        draws: int = 1,
+        temperature: float = 1.0,
+    ) -> np.ndarray | None:
+        """The per-head latent draws ``(B, draws·K, noise_dim)`` for a call, or None without a noise
+        input. ``temperature`` scales them (z ~ N(0, temperature²·I); 1: the training distribution).
 
         Seeded by a checksum of the inputs, so a call is deterministic (same parents and t0, same
         counterfactuals) while different or differently ordered parents get different draws.
+        ``draws = 1`` gives exactly the draws of earlier versions.
         """
         dz = self.cfg.noise_dim
         if dz <= 0:
@@ -135,15 +143,22 @@ class CounterfactualCritic:
         t0 = np.ascontiguousarray(np.asarray(t0_s, dtype=np.float64))
         key = zlib.crc32(t0.tobytes(), zlib.crc32(np.ascontiguousarray(parents).tobytes()))
         rng = np.random.default_rng([NOISE_SEED, key])
-        return rng.standard_normal((parents.shape[0], self.k, dz)).astype(np.float32)
+        z = rng.standard_normal((parents.shape[0], self.k * int(draws), dz))
+        return (z * float(temperature)).astype(np.float32)
 
     def latent_offsets(
-        self, sc, parents: np.ndarray, t0_s: float | np.ndarray, noise: np.ndarray | None = None
+        self,
+        sc,
+        parents: np.ndarray,
+        t0_s: float | np.ndarray,
+        noise: np.ndarray | None = None,
+        draws: int = 1,
+        temperature: float = 1.0,
     ):
-        """Network output ``(B, K, T-1, 2)`` (a torch tensor, with grad if enabled).
+        """Network output ``(B, draws·K, T-1, 2)`` (a torch tensor, with grad if enabled).
 
-        ``noise (B, K, noise_dim)``: the latent draws (training passes its own); None: the
-        deterministic per-call draws of :meth:`noise`.
+        ``noise (B, M, noise_dim)``: the latent draws (training passes its own); None: the
+        deterministic per-call draws of :meth:`noise` (``draws``, ``temperature``).
         """
         from .model import local_raster, traj_features
 
@@ -160,7 +175,7 @@ class CounterfactualCritic:
         dev = self.device
         text = ctx["rule_text"].to(dev) if ctx["rule_text"] is not None else None
         if noise is None:
-            noise = self.noise(parents, t0_s)
+            noise = self.noise(parents, t0_s, draws, temperature)
         z = torch.from_numpy(noise).to(dev) if noise is not None else None
         return self.net(feats.to(dev), lmap.to(dev), ctx["rule_ids"].to(dev), text, z)
 
@@ -183,20 +198,37 @@ class CounterfactualCritic:
         return from_latent(zt, c, h)
 
     def counterfactuals(
-        self, scenario, parents: np.ndarray, t0_s: float, observations: tuple = ()
+        self,
+        scenario,
+        parents: np.ndarray,
+        t0_s: float,
+        observations: tuple = (),
+        draws: int = 1,
+        temperature: float = 1.0,
     ) -> np.ndarray:
-        """``parents (B, T, 4)`` → ``(B, K, T, 4)`` counterfactuals (unfiltered; check them with F).
+        """``parents (B, T, 4)`` → ``(B, draws·K, T, 4)`` counterfactuals (unfiltered; check them
+        with F).
 
-        ``observations`` are not needed here: Ξ* starts at the parent's first state, and later
-        observations cannot exist at forecast time; the world model checks consistency exactly.
+        ``draws``: latent draws per head (one pass of the network's trunk serves them all; only a
+        critic with a noise branch can give more than one). ``temperature``: scale of the latent
+        draws (1 = as trained). ``observations`` are not needed here: Ξ* starts at the parent's
+        first state, and later observations cannot exist at forecast time; the world model checks
+        consistency exactly.
         """
         p = self._check(parents)
         B, T, _ = p.shape
-        K, R = self.k, self.backtrack
+        draws = int(draws)
+        if draws < 1 or (draws > 1 and self.cfg.noise_dim <= 0):
+            raise ValueError(
+                f"draws must be 1, or >= 1 for a critic with a noise branch; got {draws} "
+                f"(noise_dim {self.cfg.noise_dim})"
+            )
+        K, R = self.k * draws, self.backtrack
         if B == 0:
             return np.zeros((0, K, T, 4))
         with self._torch.inference_mode():
-            off = self.latent_offsets(scenario, p, t0_s).reshape(B * K, T - 1, 2)  # (B·K, T-1, 2)
+            off = self.latent_offsets(scenario, p, t0_s, draws=draws, temperature=temperature)
+            off = off.reshape(B * K, T - 1, 2)  # (B·K, T-1, 2)
             zp = self._parent_latent(scenario, p, off.device)
             rows = np.repeat(np.arange(B), K)
             out = self._roll(scenario, p, zp, off, rows)

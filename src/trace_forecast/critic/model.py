@@ -97,7 +97,11 @@ class CriticNet(nn.Module):
         noise: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``traj (B, T, 8)``, ``local_map (B, 14, G, G)``, ``rule_ids (R,)`` [, ``rule_text (R, 384)``]
-        [, ``noise (B, K, noise_dim)``] → latent control offsets ``(B, K, T-1, 2)``."""
+        [, ``noise (B, M, noise_dim)``] → latent control offsets ``(B, M, T-1, 2)``.
+
+        ``M`` is K (one draw per head) or a multiple of K: ``M = D·K`` gives D latent draws per head
+        (sample ``m`` uses head ``m mod K``) from one pass of the trunk, so extra draws cost only
+        the small noise MLP. Without a noise branch ``M = K``."""
         B, T, _ = traj.shape
         tp = self.cfg.traj_patch
         # Trajectory patches of tp waypoints (the last one repeated to fill): 3x fewer tokens.
@@ -122,8 +126,13 @@ class CriticNet(nn.Module):
         if self.noise_head is not None:
             if noise is None:
                 raise ValueError("this critic has a noise input: pass noise (B, K, noise_dim)")
-            zin = torch.cat([pooled[:, None].expand(B, K, -1), noise.to(pooled.dtype)], dim=-1)
-            coef = coef + self.noise_head(zin).view(B, K, nb, 2)
+            M = noise.shape[1]
+            if M % K:
+                raise ValueError(f"noise must have a multiple of K = {K} draws per parent, got {M}")
+            if self.head is not None and M != K:
+                coef = coef.repeat(1, M // K, 1, 1)  # draw m uses head m mod K
+            zin = torch.cat([pooled[:, None].expand(B, M, -1), noise.to(pooled.dtype)], dim=-1)
+            coef = coef + self.noise_head(zin).view(B, M, nb, 2)
         return torch.einsum("bknc,tn->bktc", coef, hat_basis(T - 1, self.cfg.n_basis, q.device))
 
 

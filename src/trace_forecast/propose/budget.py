@@ -111,3 +111,21 @@ class RunBudget:
         if value is None or isinstance(value, RunBudget):
             return value
         return cls(**value)
+
+
+# Output tokens one trajectory of an answer costs, as :func:`trace_forecast.propose.vlm.output_cap`
+# reserves them: ~10 per [x, y] waypoint pair plus ~30 for its label, with 25 % headroom, and a
+# rationale of ~400 tokens per answer. The cap most backends give one call: 16384 (gpt-4o's).
+TOKENS_PER_WAYPOINT = 10
+TOKENS_PER_TRAJECTORY = 30
+RATIONALE_TOKENS = 400
+HEADROOM = 1.25
+OUTPUT_TOKEN_CAP = 16384
+
+
+def max_k_under_cap(n_waypoints: int, cap_tokens: int = OUTPUT_TOKEN_CAP) -> int:
+    """The most trajectories of ``n_waypoints`` one answer can hold under ``cap_tokens`` output
+    tokens (the estimate above; at least 1). Strategies size their requests with it, so that a
+    real VLM is never asked for more than it can write (e.g. 37 of 31 waypoints under 16384)."""
+    per = TOKENS_PER_WAYPOINT * int(n_waypoints) + TOKENS_PER_TRAJECTORY
+    return max(1, int((cap_tokens / HEADROOM - RATIONALE_TOKENS) // per))

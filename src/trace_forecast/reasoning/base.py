@@ -132,7 +132,8 @@ class Strategy(ABC):
             cands, feas = np.empty((0, sc.n_steps + 1, 4)), np.zeros(0, bool)
         elif feas is None:
             feas = self.check(cands, ctx.t0_s).feasible
-        idx = select_n(cands, feas, n_out)
+        # A strategy may rank some candidates first (TRACE: the generator's best-supported ones).
+        idx = select_n(cands, feas, n_out, lead=self._acc.get("lead"))
         hyps, feas = cands[idx], feas[idx]
         wall = time.perf_counter() - start
         a = self._acc

@@ -7,9 +7,11 @@ from typing import Any
 from .base import Strategy
 
 METHODS: tuple[str, ...] = ("cot", "giot", "tot", "trace", "cv", "ctrv", "uniform")
-GENERATOR_METHODS = frozenset({"cot", "giot", "tot", "trace", "trace-nocritic"})
-# Every name make_strategy accepts: the methods of a bench plus the explicit TRACE ablation.
-ALL_METHODS: tuple[str, ...] = (*METHODS, "trace-nocritic")
+GENERATOR_METHODS = frozenset({"cot", "giot", "tot", "trace", "trace-nocritic", "trace-randcf"})
+# Every name make_strategy accepts: the methods of a bench plus the explicit TRACE ablations:
+# without the critic, and with its slot filled by random perturbations of the critic's size
+# (critic/randcf.py, docs/critic.md).
+ALL_METHODS: tuple[str, ...] = (*METHODS, "trace-nocritic", "trace-randcf")
 
 
 def check_method(name: str, where: str = "--method") -> str:
@@ -30,7 +32,7 @@ def make_strategy(
     """Build a strategy by name.
 
     Args:
-        name: one of :data:`METHODS` or ``trace-nocritic``.
+        name: one of :data:`ALL_METHODS` (the bench's methods, ``trace-nocritic``, ``trace-randcf``).
         world: the world model (``check(batch, t0_s, observations=None) -> Verdict``).
         proposer: the generator (needed by cot, giot, tot, trace).
         critic: the counterfactual critic (trace only; required there, see ``trace-nocritic``).
@@ -52,9 +54,22 @@ def make_strategy(
                 "method 'trace' needs the critic (trace_forecast.critic.load_critic()); "
                 "use 'trace-nocritic' to run the ablation explicitly"
             )
+        if "companion" not in kw:
+            from ..critic.randcf import RandomCounterfactuals
+
+            # The learned critic's samples cluster (docs/critic.md); random ones of its size
+            # (the trace-randcf slot) spread. trace uses both; the ablation has only the latter.
+            kw["companion"] = RandomCounterfactuals(k=getattr(critic, "k", 8))
         return TRACE(world, proposer, critic, **kw)
     if name == "trace-nocritic":
         return TRACE(world, proposer, None, **kw)
+    if name == "trace-randcf":
+        from ..critic.randcf import RandomCounterfactuals
+
+        # K as the shipped critic's (8): the same number of samples per parent and draw. A
+        # critic passed here is ignored; only its K is taken.
+        slot = RandomCounterfactuals(k=getattr(critic, "k", 8))
+        return TRACE(world, proposer, slot, name="trace-randcf", **kw)
     table = {
         "cot": CoT,
         "giot": GIoT,

@@ -24,32 +24,50 @@ def max_waypoint_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(_max_sq(np.asarray(a, float), np.asarray(b, float)))
 
 
-def farthest_point(traj: np.ndarray, n: int, first: int = 0) -> np.ndarray:
+def farthest_point(
+    traj: np.ndarray, n: int, first: int = 0, start: np.ndarray | None = None
+) -> np.ndarray:
     """Indices of ``n`` members of ``traj (M, T, >=2)`` by greedy farthest-point sampling.
 
-    Vectorised over the candidates; the Python loop runs over the ``n`` picks only.
+    ``start``: indices already chosen (in order); they open the result and the greedy picks
+    continue from them (each next pick is the member farthest from everything chosen so far).
+    Without it the first pick is ``first`` (and ``n >= M`` returns ``arange(M)``). Vectorised over
+    the candidates; the Python loop runs over the picks only.
     """
     m = len(traj)
-    if n >= m:
-        return np.arange(m)
-    if n <= 0:
-        return np.zeros(0, int)
-    # x and y as separate contiguous (M, T) arrays: one pick is then four passes over memory.
+    if start is None or len(start) == 0:
+        if n >= m:
+            return np.arange(m)
+        if n <= 0:
+            return np.zeros(0, int)
+        start = np.asarray([first], int)
+    start = np.asarray(start, int)[: max(n, 0)]
+    if n <= len(start):
+        return start
+    # x and y as (T, M) arrays: the max over time is then an elementwise maximum across rows of
+    # M values (vectorised over the candidates), several times faster than reducing short rows.
     tr = np.asarray(traj, float)
-    x, y = np.ascontiguousarray(tr[..., 0]), np.ascontiguousarray(tr[..., 1])
+    x, y = np.ascontiguousarray(tr[..., 0].T), np.ascontiguousarray(tr[..., 1].T)
+
+    if m * n >= 20_000:  # large selections (TRACE's): the fused loop, the same picks
+        from ._fps_kernel import fps_picks
+
+        return fps_picks(x, y, start.astype(np.int64), int(n)).astype(int)
 
     def sq_to(j: int) -> np.ndarray:
-        dx = x - x[j]
+        dx = x - x[:, j : j + 1]
         dx *= dx
-        dy = y - y[j]
+        dy = y - y[:, j : j + 1]
         dy *= dy
         dx += dy
-        return dx.max(axis=1)
+        return dx.max(axis=0)
 
-    picked = [first]
-    mind = sq_to(first)
-    mind[first] = -1.0
-    for _ in range(n - 1):
+    picked = [int(j) for j in start]
+    mind = np.full(m, np.inf)
+    for j in picked:
+        np.minimum(mind, sq_to(j), out=mind)
+    mind[picked] = -1.0
+    for _ in range(min(n, m) - len(picked)):
         j = int(np.argmax(mind))
         picked.append(j)
         np.minimum(mind, sq_to(j), out=mind)
@@ -57,13 +75,53 @@ def farthest_point(traj: np.ndarray, n: int, first: int = 0) -> np.ndarray:
     return np.asarray(picked, int)
 
 
-def select_n(cands: np.ndarray, feasible: np.ndarray, n: int) -> np.ndarray:
+def select_n(
+    cands: np.ndarray, feasible: np.ndarray, n: int, lead: np.ndarray | None = None
+) -> np.ndarray:
     """Indices into ``cands (M, T, 4)`` of the output set: feasible first (farthest-point sampled),
-    then infeasible ones to fill up to ``n``; feasible members come first in the result."""
+    then infeasible ones to fill up to ``n``; feasible members come first in the result.
+
+    ``lead``: candidate indices a strategy ranks first (TRACE: the generator's best-supported
+    proposals, see :func:`supported_cover`). Their feasible members open the output in that order
+    (at most ``n``); the farthest-point sampling then continues from them over the other feasible
+    candidates. None or empty: the rule above, seeded with the first feasible candidate."""
     feasible = np.asarray(feasible, bool)
     fi = np.flatnonzero(feasible)
     ii = np.flatnonzero(~feasible)
-    take_f = fi[farthest_point(cands[fi], min(n, len(fi)))] if len(fi) else fi
+    start = None
+    if lead is not None and len(lead) and len(fi):
+        pos = np.full(len(cands), -1)
+        pos[fi] = np.arange(len(fi))
+        lp = pos[np.asarray(lead, int)]
+        start = lp[lp >= 0]
+    take_f = fi[farthest_point(cands[fi], min(n, len(fi)), start=start)] if len(fi) else fi
     rest = n - len(take_f)
     take_i = ii[farthest_point(cands[ii], min(rest, len(ii)))] if rest > 0 and len(ii) else ii[:0]
     return np.concatenate([take_f, take_i]).astype(int)
+
+
+def supported_cover(traj: np.ndarray, radius_m: float, n_max: int) -> np.ndarray:
+    """The best-supported members of ``traj (M, T, >=2)``, most supported first (at most ``n_max``).
+
+    The support of a member is how many members lie within ``radius_m`` of it (max-waypoint
+    distance, itself included): where a generator's own proposals agree, the likely future. Greedy:
+    take the most supported member not yet within ``radius_m`` of a taken one, until every member
+    is within ``radius_m`` of a taken one or ``n_max`` are taken. Ties: the earlier member (the
+    generator's own order). Sees only the trajectories.
+    """
+    m = len(traj)
+    if m == 0 or n_max <= 0:
+        return np.zeros(0, int)
+    near = max_waypoint_distance(traj, traj) <= radius_m
+    support = near.sum(axis=1)
+    order = np.lexsort((np.arange(m), -support))  # most supported first, then candidate order
+    covered = np.zeros(m, bool)
+    picked: list[int] = []
+    for i in order:
+        if covered[i]:
+            continue
+        picked.append(int(i))
+        covered |= near[i]
+        if len(picked) >= n_max or covered.all():
+            break
+    return np.asarray(picked, int)

@@ -77,6 +77,18 @@ class ToT(Strategy):
         """Extra nodes ``(E, L, 4)`` (and their feasibility) found beside the generator's children."""
         return children[:0], feasible[:0]
 
+    def _horizon(self, sc: Any, level: int, steps: int) -> int:
+        """Steps a call at ``level`` asks for (ToT: its segment; TRACE's root: the whole horizon)."""
+        return steps
+
+    def _k(self, sc: Any, level: int, k: int) -> int:
+        """Trajectories a call at ``level`` asks for (ToT: ``k`` everywhere)."""
+        return k
+
+    def _keep_full(self, ctx: UpdateContext, children: np.ndarray, end: int) -> np.ndarray:
+        """Children longer than their level (whole-horizon answers) → their level's prefixes."""
+        return children[:, : end + 1]
+
     # the tree --------------------------------------------------------------------------
     def plan(self, sc: Any) -> tuple[list[int], list[int], int]:
         """(segment steps, calls per level, k) for a scenario."""
@@ -101,18 +113,21 @@ class ToT(Strategy):
             nodes = self._pick_nodes(frontier, frontier_feas, budget, repeat=last)
             carry = c + carry - len(nodes)
             kids = []
+            h, k_level = self._horizon(sc, level, steps), self._k(sc, level, k)
             for node in nodes:
                 prop = self._propose(
                     ctx,
                     node=node,
-                    k=k,
-                    horizon_steps=steps,
+                    k=k_level,
+                    horizon_steps=h,
                     strategy=self.prompt_strategy,
                     round_index=level,
                     memory=self._memory(),
                 )
-                kids.append(extend(node, prop.trajectories, steps))
+                kids.append(extend(node, prop.trajectories, h))
             children = np.concatenate(kids) if kids else np.empty((0, end + 1, 4))
+            if children.shape[1] > end + 1:
+                children = self._keep_full(ctx, children, end)
             verdict = self.check(children, ctx.t0_s) if len(children) else None
             feas = verdict.feasible if verdict is not None else np.zeros(0, bool)
             self.count_generated(feas)
@@ -122,6 +137,7 @@ class ToT(Strategy):
             frontier_feas = np.concatenate([feas, extra_feas, np.ones(len(seed_part), bool)])
             if last:
                 self._acc["generator_valid"] = int(feas.sum())
+                self._acc["n_children"] = len(children)  # frontier[:n] are the generator's
         return frontier, frontier_feas
 
     def _pick_nodes(

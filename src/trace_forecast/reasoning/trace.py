@@ -14,6 +14,13 @@ update's output is checked by F *with* the observations: branches the new observ
 (``obs.inconsistent``, or otherwise infeasible) are pruned; survivors are re-rooted at the new
 estimate with the same manoeuvre (their remaining controls, the last control held to fill the
 horizon) and join the tree as seeds. Nothing here sees Γ* or the true future.
+
+Issue 12 added (docs/strategies.md): the root call asks whole-horizon forecasts, as many as fit
+the output-token cap (kept as candidates; their first segments are the first level); a companion
+slot beside the critic (random perturbations of the critic's size, ``critic/randcf.py``);
+control-space exploration around the feasible candidates at the end; and an output that opens with
+the generator's best-supported proposals (``selection.supported_cover``) before farthest-point
+sampling fills the rest.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ import numpy as np
 
 from ..core import FeedbackExample, FeedbackMemory
 from .base import UpdateContext, UpdateResult, controls_of
-from .selection import farthest_point
+from .selection import farthest_point, supported_cover
 from .tot import ToT
 
 _PER_LEVEL = 2  # memory examples of each kind added per level: keeps prompts small
@@ -39,6 +46,24 @@ class TRACE(ToT):
         critic: a :class:`~trace_forecast.core.Critic`, or None for the ablation.
         depth, k: as :class:`~trace_forecast.reasoning.tot.ToT`.
         memory_per_kind: bound of the feedback memory per kind.
+        draws: latent draws per critic head for the last level's children (their counterfactuals
+            are output candidates); ``draws_inner`` for the earlier levels (frontier nodes only).
+        temperature: scale of the critic's latent draws (1 = as trained).
+        lead_radius: the radius of the generator's best-supported proposals that open the output,
+            as a fraction of ε (:func:`~.selection.supported_cover`); ``lead_max``: at most this
+            fraction of N of them. ``lead_max = 0``: no lead (farthest-point only).
+        root_full: the root call asks whole-horizon trajectories (the generator's own forecasts,
+            kept as candidates); their first segments are the tree's first level. ``root_k``: how
+            many (default: as many as one answer holds under the output-token cap,
+            :func:`~trace_forecast.propose.budget.max_k_under_cap`, at most N).
+        explore: control-space samples around the feasible candidates at the end (latent offsets
+            ~ N(0, σ²) over three segments, :func:`~trace_forecast.critic.randcf.perturb`, σ
+            log-uniform over ``explore_sigma``: from a nudge to the whole control space), filtered
+            by F; 0: none. Not part of the critic slot: ``trace-randcf`` has them too.
+        companion: a second critic slot whose samples join the critic's for every child (``trace``
+            pairs the learned critic with :class:`~trace_forecast.critic.randcf.RandomCounterfactuals`:
+            the critic's samples cluster, the random ones of its size spread); None: the critic only.
+        name: the strategy's name (default ``trace``, or ``trace-nocritic`` without a critic).
     """
 
     name = "trace"
@@ -52,12 +77,35 @@ class TRACE(ToT):
         depth: int = 3,
         k: int | None = None,
         memory_per_kind: int = 8,
+        draws: int = 1,
+        draws_inner: int = 1,
+        temperature: float = 1.0,
+        lead_radius: float = 0.5,
+        lead_max: float = 0.5,
+        root_full: bool = True,
+        root_k: int | None = None,
+        explore: int = 2048,
+        explore_sigma: tuple[float, float] = (0.03, 1.0),
+        companion: Any | None = None,
+        name: str | None = None,
     ) -> None:
         super().__init__(world, proposer, depth=depth, k=k)
         self.critic = critic
         if critic is None:
             self.name = "trace-nocritic"
+        if name is not None:
+            self.name = name
         self.memory_per_kind = memory_per_kind
+        if draws < 1 or draws_inner < 1:
+            raise ValueError(f"draws must be >= 1, got {draws}, {draws_inner}")
+        self.draws, self.draws_inner = int(draws), int(draws_inner)
+        self.temperature = float(temperature)
+        self.lead_radius, self.lead_max = float(lead_radius), float(lead_max)
+        self.root_full = bool(root_full)
+        self.root_k = root_k
+        self.companion = companion
+        self.explore = int(explore)
+        self.explore_sigma = (float(explore_sigma[0]), float(explore_sigma[1]))
         self.reset()
 
     def reset(self) -> None:
@@ -73,6 +121,71 @@ class TRACE(ToT):
         res = super().update(ctx)
         self._prev = (res.hypotheses[res.feasible], ctx.t0_s)
         return res
+
+    def _horizon(self, sc: Any, level: int, steps: int) -> int:
+        return int(sc.n_steps) if level == 0 and self.root_full else steps
+
+    def _k(self, sc: Any, level: int, k: int) -> int:
+        if level != 0 or not self.root_full:
+            return k
+        if self.root_k is not None:
+            return int(self.root_k)
+        from ..propose.budget import max_k_under_cap
+
+        return min(int(sc.spec.evaluation.n_hypotheses), max_k_under_cap(sc.n_steps + 1))
+
+    def _keep_full(self, ctx: UpdateContext, children: np.ndarray, end: int) -> np.ndarray:
+        # The root's whole-horizon answers are the generator's own forecasts: checked once,
+        # the feasible ones kept as candidates; their first segments grow the tree.
+        f = self.check(children, ctx.t0_s).feasible
+        self.count_generated(f)
+        self._full = children[f]
+        return children[:, : end + 1]
+
+    def _explore(self, ctx: UpdateContext, base: np.ndarray) -> np.ndarray:
+        """``explore`` samples around ``base (B, T, 4)`` (F-feasible), the feasible ones returned."""
+        from ..critic.randcf import draw, perturb
+
+        if self.explore <= 0 or len(base) == 0:
+            return base[:0]
+        rng = np.random.default_rng([int(ctx.seed), int(ctx.update_index), 7])
+        pick = rng.integers(0, len(base), self.explore)
+        normals, cuts = draw(rng, self.explore)
+        lo, hi = np.log(self.explore_sigma[0]), np.log(self.explore_sigma[1])
+        normals *= np.exp(rng.uniform(lo, hi, self.explore))[:, None, None]  # σ per sample
+        out = perturb(ctx.scenario, base[pick], 1, 1.0, normals, cuts)[:, 0]
+        f = self.check(out, ctx.t0_s).feasible
+        self.count_generated(f)
+        self._acc["extra"]["explored"] = int(f.sum())
+        return out[f]
+
+    def _forecast(self, ctx: UpdateContext) -> tuple[np.ndarray, np.ndarray]:
+        self._full = np.empty((0, ctx.scenario.n_steps + 1, 4))
+        cands, feas = super()._forecast(ctx)
+        n_tree = len(cands)
+        cands = np.concatenate([cands, self._full])
+        feas = np.concatenate([feas, np.ones(len(self._full), bool)])
+        gen_idx = np.concatenate(
+            [
+                np.flatnonzero(feas[: int(self._acc.get("n_children", 0))]),
+                n_tree + np.arange(len(self._full)),
+            ]
+        )
+        ex = self._explore(ctx, cands[feas])
+        cands = np.concatenate([cands, ex])
+        feas = np.concatenate([feas, np.ones(len(ex), bool)])
+        # The output opens with the generator's own best-supported full-horizon proposals (the
+        # likely future: where its answers agree), then farthest-point sampling fills the rest
+        # from everything feasible (the edge cases). Only the candidates are seen, never Γ*.
+        n_out = int(ctx.scenario.spec.evaluation.n_hypotheses)
+        gen = gen_idx
+        eps = float(ctx.scenario.spec.evaluation.epsilon_m)
+        n_lead = int(self.lead_max * n_out)
+        if len(gen) and n_lead > 0:
+            lead = gen[supported_cover(cands[gen], self.lead_radius * eps, n_lead)]
+            self._acc["lead"] = lead
+            self._acc["extra"]["lead"] = len(lead)
+        return cands, feas
 
     # --- seeds from the previous update ----------------------------------------------------
     def _seeds(self, ctx: UpdateContext) -> np.ndarray:
@@ -118,10 +231,8 @@ class TRACE(ToT):
         self._remember_children(children, feasible, verdict)
         if self.critic is None:
             return children[:0], feasible[:0]
-        cf = np.asarray(
-            self.critic.counterfactuals(ctx.scenario, children, ctx.t0_s, tuple(ctx.observations)),
-            float,
-        )
+        last = children.shape[1] == ctx.scenario.n_steps + 1
+        cf = self._counterfactuals(ctx, children, self.draws if last else self.draws_inner)
         cf = cf.reshape(-1, *children.shape[1:])
         cf_feas = self.check(cf, ctx.t0_s).feasible if len(cf) else np.zeros(0, bool)
         self.count_generated(cf_feas)
@@ -144,6 +255,27 @@ class TRACE(ToT):
                     )
                 )
         return acc, np.ones(len(acc), bool)
+
+    def _counterfactuals(self, ctx: UpdateContext, parents: np.ndarray, draws: int) -> np.ndarray:
+        """``(B, M, T, 4)`` from the critic slot (and the companion's, appended)."""
+        out = self._slot(self.critic, ctx, parents, draws)
+        if self.companion is not None:
+            out = np.concatenate([out, self._slot(self.companion, ctx, parents, draws)], axis=1)
+        return out
+
+    def _slot(self, critic: Any, ctx: UpdateContext, parents: np.ndarray, draws: int) -> np.ndarray:
+        """``draws`` latent draws per head where the critic takes them (one trunk pass), else the
+        parents repeated (a critic seeded per row differs)."""
+        args = (ctx.scenario, parents, ctx.t0_s, tuple(ctx.observations))
+        if draws == 1 and self.temperature == 1.0:
+            return np.asarray(critic.counterfactuals(*args), float)
+        try:
+            out = critic.counterfactuals(*args, draws=draws, temperature=self.temperature)
+        except TypeError:  # a critic without the keywords (Critic protocol only)
+            rep = np.repeat(parents, draws, axis=0)
+            out = critic.counterfactuals(ctx.scenario, rep, *args[2:])
+            out = np.asarray(out).reshape(len(parents), -1, *parents.shape[1:])
+        return np.asarray(out, float)
 
     def _remember_children(self, children: np.ndarray, feasible: np.ndarray, verdict: Any) -> None:
         good = np.flatnonzero(feasible)

@@ -1,0 +1,60 @@
+"""Numba twin of the greedy loop of :func:`trace_forecast.reasoning.selection.farthest_point`.
+
+TRACE selects 128 outputs from ~6,000 candidates at every update; numpy's loop makes five passes
+over a (T, M) array per pick. This fused loop does the same arithmetic in the same order (float64,
+``dx·dx + dy·dy``, max over time, no fast-math contraction) and breaks ties like ``np.argmax``
+(the first maximum), so it returns the same picks; ``tests/test_trace_selection.py`` checks it.
+Imported lazily: the core import path does not load numba.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def fps_picks(x: np.ndarray, y: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
+    """``x, y (T, M)``, chosen ``start`` indices → ``n`` picks (``start`` first)."""
+    T, M = x.shape
+    n = min(n, M)
+    picked = np.empty(n, np.int64)
+    mind = np.full(M, np.inf)
+    k = 0
+    for j in start:
+        picked[k] = j
+        k += 1
+        for i in range(M):
+            best = 0.0
+            for t in range(T):
+                dx = x[t, i] - x[t, j]
+                dy = y[t, i] - y[t, j]
+                s = dx * dx + dy * dy
+                if s > best:
+                    best = s
+            if best < mind[i]:
+                mind[i] = best
+    for q in range(k):
+        mind[picked[q]] = -1.0
+    while k < n:
+        j = 0
+        top = mind[0]
+        for i in range(1, M):
+            if mind[i] > top:
+                top = mind[i]
+                j = i
+        picked[k] = j
+        k += 1
+        for i in range(M):
+            best = 0.0
+            for t in range(T):
+                dx = x[t, i] - x[t, j]
+                dy = y[t, i] - y[t, j]
+                s = dx * dx + dy * dy
+                if s > best:
+                    best = s
+            if best < mind[i]:
+                mind[i] = best
+        for q in range(k):
+            mind[picked[q]] = -1.0
+    return picked
