@@ -29,7 +29,7 @@ def shared(tk):
     return out
 
 
-@pytest.mark.parametrize("method", [*METHODS, "trace-nocritic"])
+@pytest.mark.parametrize("method", [*METHODS, "trace-nocritic", "trace-randcf"])
 @pytest.mark.parametrize("task", TASKS)
 def test_every_strategy_on_every_task(tk, shared, task, method):
     # Only a missing optional extra (torch, for TRACE's critic) may skip. A shipped checkpoint
@@ -48,7 +48,9 @@ def test_every_strategy_on_every_task(tk, shared, task, method):
     for row, rec in zip(run.rows, run.records, strict=True):
         r = rec.result
         assert row["proposer"] == (
-            "offline" if method in ("cot", "giot", "tot", "trace", "trace-nocritic") else "none"
+            "offline"
+            if method in ("cot", "giot", "tot", "trace", "trace-nocritic", "trace-randcf")
+            else "none"
         )
         assert 0.0 <= row["coverage"] <= row["oracle_coverage"] + 1e-9
         assert 0.0 <= row["oracle_coverage"] <= 1.0

@@ -129,10 +129,19 @@ def context(sc, xy=(100.0, 100.0), t0_s=0.0, observations=None, index=1) -> Upda
     )
 
 
+# The tree's mechanics alone: issue 12's additions (a whole-horizon root call, the random slot
+# beside the critic, exploration around the candidates) are switched off here, so every world-model
+# check is one of the scripted answers; tests/test_trace_*.py test those additions.
+TREE_ONLY = {"explore": 0, "root_full": False}
+
+
 def build(name, sc, wm):
     prop = ScriptedProposer(sc.limits.max_speed_mps)
     critic = ScriptedCritic(sc.limits.max_speed_mps) if name == "trace" else None
-    strat = make_strategy(name, world=wm, proposer=prop, critic=critic, k=7)
+    kw = dict(TREE_ONLY, companion=None) if name == "trace" else {}
+    if name.startswith("trace"):
+        kw.update(TREE_ONLY)
+    strat = make_strategy(name, world=wm, proposer=prop, critic=critic, k=7, **kw)
     return strat, prop, critic
 
 
@@ -340,7 +349,7 @@ def _reroot(prev: np.ndarray, start: np.ndarray, j: int, dt_s: float) -> np.ndar
 def test_seeds_continue_each_manoeuvre_from_the_new_estimate(scene):
     sc, wm = scene
     prop = OnlyInfeasible(sc.limits.max_speed_mps)
-    strat = make_strategy("trace-nocritic", world=wm, proposer=prop, k=7)
+    strat = make_strategy("trace-nocritic", world=wm, proposer=prop, k=7, **TREE_ONLY)
     c1 = context(sc)
     r1 = strat.update(c1)
     prev = r1.hypotheses[r1.feasible]

@@ -295,7 +295,7 @@ def test_registry_names_and_errors():
     from trace_forecast.reasoning import registry
 
     assert registry.generator_methods() == frozenset(
-        {"cot", "giot", "tot", "trace", "trace-nocritic"}
+        {"cot", "giot", "tot", "trace", "trace-nocritic", "trace-randcf"}
     )
     assert registry.check_method("tot") == "tot"
     with pytest.raises(InputError, match=r"^--vlm-method: unknown method 'tott'"):

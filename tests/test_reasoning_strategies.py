@@ -77,7 +77,7 @@ def test_segments_and_calls_plan():
 
 
 # --- every strategy: budgets and counts -----------------------------------------------------------
-@pytest.mark.parametrize("name", [*METHODS, "trace-nocritic"])
+@pytest.mark.parametrize("name", [*METHODS, "trace-nocritic", "trace-randcf"])
 def test_budgets_and_counts(sc, name):
     strat, prop = build(name, sc)
     ev = sc.spec.evaluation

@@ -191,7 +191,9 @@ def test_registering_another_class_under_a_taken_name_fails():
 def test_requirements_come_from_the_registry():
     gen = {n for n in registry.all_methods() if registry.needs_proposer(n)}
     assert (
-        gen == {"cot", "giot", "tot", "trace", "trace-nocritic"} == set(registry.GENERATOR_METHODS)
+        gen
+        == {"cot", "giot", "tot", "trace", "trace-nocritic", "trace-randcf"}
+        == set(registry.GENERATOR_METHODS)
     )
     assert [n for n in registry.all_methods() if registry.needs_critic(n)] == ["trace"]
     assert registry.METHODS == ("cot", "giot", "tot", "trace", "cv", "ctrv", "uniform")

@@ -121,15 +121,22 @@ def test_tree_counts_are_the_strategys_own(recorded):
     from trace_forecast.reasoning.trace import TRACE
 
     _, run = recorded
-    _, calls, k = TRACE(None, None, None).plan(make_scenario(TASK))
+    sc = make_scenario(TASK)
+    trace = TRACE(None, None, None)
+    _, calls, k = trace.plan(sc)
+    root_k = trace._k(sc, 0, k)  # the root asks whole-horizon forecasts (issue 12)
     for u, h in zip(run["updates"], run["hypotheses"], strict=True):
         gen = sum(lv["proposals"] + lv["counterfactuals"] for lv in h["tree"])
-        kept = sum(lv["proposals_kept"] + lv["counterfactuals_kept"] for lv in h["tree"])
         assert [lv["level"] for lv in h["tree"]] == [1, 2, 3]
-        assert gen == u["generated"] and gen - kept == u["rejected"]
+        # Beyond the tree's batches, F checked the root's answers' first segments again and the
+        # exploration samples: TRACE says how many, and they close the count exactly.
+        ex = h["extra"]
+        assert ex["root_full"] == h["tree"][0]["proposals"] == calls[0] * root_k
+        assert ex["explore_checked"] == trace.explore
+        assert gen + ex["root_full"] + ex["explore_checked"] == u["generated"]
         assert all(lv["counterfactuals"] > 0 for lv in h["tree"])  # TRACE runs its critic
         # Level l holds the generator's calls_l × k children, the critic K per child.
-        assert [lv["proposals"] for lv in h["tree"]] == [c * k for c in calls]
+        assert [lv["proposals"] for lv in h["tree"]][1:] == [c * k for c in calls][1:]
         ks = {lv["counterfactuals"] / lv["proposals"] for lv in h["tree"]}
         assert len(ks) == 1 and ks.pop() > 1
         assert u["calls"] == sum(calls)

@@ -10,8 +10,7 @@ Public API::
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from ._lazy import lazy_getattr
 
 __version__ = "0.1.0"
 
@@ -22,7 +21,7 @@ _LAZY = {
     "Scenario": "trace_forecast.scenario.scenario:Scenario",
     "WorldModel": "trace_forecast.world.model:WorldModel",
     "Verdict": "trace_forecast.core:Verdict",
-    "rollout": "trace_forecast.sim.kinematics:rollout",
+    "rollout": "trace_forecast.kinematics:rollout",
     "make_episode": "trace_forecast.sim.episode:make_episode",
     "ground_truth": "trace_forecast.evaluate.groundtruth:ground_truth",
     "coverage": "trace_forecast.evaluate.metrics:coverage",
@@ -35,14 +34,7 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    target = _LAZY.get(name)
-    if target is None:
-        raise AttributeError(f"module 'trace_forecast' has no attribute {name!r}")
-    mod, attr = target.split(":")
-    value = getattr(import_module(mod), attr)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY, globals())
 
 
 def __dir__() -> list[str]:

@@ -20,7 +20,7 @@ from .recording import (
 
 # The strategy registry's names (reasoning/registry.py all_methods(); a test keeps them equal).
 # Written out so that `--help` does not import the reasoning package; the check reads the registry.
-METHOD_NAMES_HELP = "cot|giot|tot|trace|cv|ctrv|uniform|trace-nocritic"
+METHOD_NAMES_HELP = "cot|giot|tot|trace|cv|ctrv|uniform|trace-nocritic|trace-randcf"
 RERUN_HELP = "also record the run to this Rerun .rrd file (extra: rerun)"
 MCAP_HELP = "also record the run to this MCAP file for Foxglove (extra: foxglove)"
 

@@ -9,9 +9,7 @@ Torch is needed only when a critic is built (extra ``critic``); importing this p
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
-
+from .._lazy import lazy_getattr
 from .config import CriticConfig
 
 _LAZY = {
@@ -24,11 +22,4 @@ _LAZY = {
 __all__ = ["CriticConfig", *sorted(_LAZY)]
 
 
-def __getattr__(name: str) -> Any:
-    target = _LAZY.get(name)
-    if target is None:
-        raise AttributeError(f"module 'trace_forecast.critic' has no attribute {name!r}")
-    mod, attr = target.split(":")
-    value = getattr(import_module(mod), attr)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY, globals())

@@ -18,11 +18,12 @@ a perfect sampler would reach; where it is below twice the baseline, a 2x target
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
-from .data import FAMILIES, offline_parents
+from .data import FAMILIES
 from .torch_kin import control_bounds, from_latent, parent_controls, to_latent
 
 EVAL_SEED_BASE = 500
@@ -117,6 +118,35 @@ def eval_scenarios(task: str, episodes: int, split: str = "test") -> list[tuple[
     ]
 
 
+def eval_parents(
+    task: str,
+    episodes: int,
+    split: str,
+    updates: tuple[int, ...],
+    parents_per_update: int,
+    seed: int,
+) -> Iterator[tuple[int, Any, Any, int, float, tuple, np.ndarray]]:
+    """The evaluated parents: ``(episode index, scenario, episode, update index, t0 [s],
+    observations, parents (B, T, 4))`` for every episode of :func:`eval_scenarios` and every
+    update in ``updates`` the episode has, the offline proposer's answers as parents (updates
+    without any are skipped). The one loop the critic's evaluation and randcf's size rule share."""
+    from ..propose.backends.offline import OfflineProposer
+    from ..sim.episode import make_episode
+    from .data import offline_parents
+
+    for e, (sc, ep_seed) in enumerate(eval_scenarios(task, episodes, split)):
+        ep = make_episode(sc, ep_seed)
+        prop = OfflineProposer(seed=ep_seed)
+        for i in updates:
+            if i >= len(ep.update_times_s):
+                continue
+            t0 = float(ep.update_times_s[i])
+            obs = tuple(ep.observations_until(i))
+            parents = offline_parents(prop, sc, ep, i, parents_per_update, seed + 7 * e + i)
+            if len(parents):
+                yield e, sc, ep, i, t0, obs, parents
+
+
 def evaluate_critic(
     critic=None,
     tasks: tuple[str, ...] = FAMILIES,
@@ -129,8 +159,6 @@ def evaluate_critic(
     """Per task the critic's and the baseline's scores (see module docstring); ``split``: see
     :func:`eval_scenarios`."""
     from ..evaluate.groundtruth import ground_truth
-    from ..propose.backends.offline import OfflineProposer
-    from ..sim.episode import make_episode
     from ..world.model import WorldModel
     from .inference import load_critic
 
@@ -141,30 +169,24 @@ def evaluate_critic(
         tot: dict[Any, list[dict]] = {"critic": []}
         n_updates = 0
         runs = eval_scenarios(task, episodes, split)
-        for e, (sc, ep_seed) in enumerate(runs):
-            wm = WorldModel(sc)
+        wm, wm_episode = None, -1
+        for e, sc, ep, i, t0, obs, parents in eval_parents(
+            task, episodes, split, updates, parents_per_update, seed
+        ):
+            if e != wm_episode:  # one world model per episode
+                wm, wm_episode = WorldModel(sc), e
             eps = float(sc.spec.evaluation.epsilon_m)
-            ep = make_episode(sc, ep_seed)
-            prop = OfflineProposer(seed=ep_seed)
-            for i in updates:
-                if i >= len(ep.update_times_s):
-                    continue
-                t0 = float(ep.update_times_s[i])
-                obs = tuple(ep.observations_until(i))
-                parents = offline_parents(prop, sc, ep, i, parents_per_update, seed + 7 * e + i)
-                if len(parents) == 0:
-                    continue
-                pfeas = np.asarray(wm.check(parents, t0_s=t0, observations=obs).feasible, bool)
-                gt = ground_truth(sc, ep.estimate(i), world=wm).trajectories
-                cf = critic.counterfactuals(sc, parents, t0, obs)
-                tot["critic"].append(_score(gt, wm, sc, t0, obs, parents, pfeas, cf, eps))
-                for j, sigma in enumerate(BASELINE_SIGMAS):
-                    rng = np.random.default_rng([seed, e, i, j])
-                    base = random_counterfactuals(sc, parents, cf.shape[1], rng, sigma)
-                    tot.setdefault(sigma, []).append(
-                        _score(gt, wm, sc, t0, obs, parents, pfeas, base, eps)
-                    )
-                n_updates += 1
+            pfeas = np.asarray(wm.check(parents, t0_s=t0, observations=obs).feasible, bool)
+            gt = ground_truth(sc, ep.estimate(i), world=wm).trajectories
+            cf = critic.counterfactuals(sc, parents, t0, obs)
+            tot["critic"].append(_score(gt, wm, sc, t0, obs, parents, pfeas, cf, eps))
+            for j, sigma in enumerate(BASELINE_SIGMAS):
+                rng = np.random.default_rng([seed, e, i, j])
+                base = random_counterfactuals(sc, parents, cf.shape[1], rng, sigma)
+                tot.setdefault(sigma, []).append(
+                    _score(gt, wm, sc, t0, obs, parents, pfeas, base, eps)
+                )
+            n_updates += 1
         key = runs[0][0].id if split == "test" else f"{runs[0][0].id.split('-')[0]}-{split}"
         out[key] = _summarise(tot, n_updates, time.perf_counter() - t_start)
     return out

@@ -27,6 +27,9 @@ class StrategySpec:
         needs_critic: the counterfactual critic must be given (``make_strategy`` refuses None).
         takes_critic: the constructor takes the critic slot (``trace-nocritic`` passes None).
         in_bench: part of the default ``bench --methods`` (:data:`METHODS`).
+        random_slot: the critic slot holds random control perturbations of the critic's size
+            instead (``trace-randcf``; critic/randcf.py).
+        random_companion: such random perturbations run beside the critic (``trace``).
     """
 
     name: str
@@ -35,6 +38,8 @@ class StrategySpec:
     needs_critic: bool = False
     takes_critic: bool = False
     in_bench: bool = True
+    random_slot: bool = False
+    random_companion: bool = False
 
 
 _REGISTRY: dict[str, StrategySpec] = {}
@@ -59,6 +64,7 @@ for _spec in (
         needs_proposer=True,
         needs_critic=True,
         takes_critic=True,
+        random_companion=True,
     ),
     StrategySpec("cv", "trace_forecast.reasoning.cv:ConstantVelocity", needs_proposer=False),
     StrategySpec("ctrv", "trace_forecast.reasoning.ctrv:CTRV", needs_proposer=False),
@@ -72,6 +78,16 @@ for _spec in (
         needs_proposer=True,
         takes_critic=True,
         in_bench=False,
+    ),
+    # The in-loop ablation of the learned critic: its slot filled by random perturbations of the
+    # critic's size (the size rule: critic/randcf.py, docs/critic.md); not in the default bench.
+    StrategySpec(
+        "trace-randcf",
+        "trace_forecast.reasoning.trace:TRACE",
+        needs_proposer=True,
+        takes_critic=True,
+        in_bench=False,
+        random_slot=True,
     ),
 ):
     register_strategy(_spec)
@@ -136,7 +152,8 @@ def make_strategy(
     """Build a strategy by name.
 
     Args:
-        name: a registered name (:func:`all_methods`: :data:`METHODS` and ``trace-nocritic``).
+        name: a registered name (:func:`all_methods`: :data:`METHODS`, ``trace-nocritic``,
+            ``trace-randcf``).
         world: the world model (``check(batch, t0_s, observations=None) -> Verdict``).
         proposer: the generator (needed by the generator methods: cot, giot, tot, trace).
         critic: the counterfactual critic (trace only; required there, see ``trace-nocritic``).
@@ -152,6 +169,20 @@ def make_strategy(
         )
     module, _, attr = spec.entry_point.partition(":")
     cls = getattr(importlib.import_module(module), attr)
-    if spec.takes_critic:
-        return cls(world, proposer, critic if spec.needs_critic else None, **kw)
-    return cls(world, proposer, **kw)
+    if not spec.takes_critic:
+        return cls(world, proposer, **kw)
+    slot = critic if spec.needs_critic else None
+    if spec.random_slot or spec.random_companion:
+        from ..critic.randcf import RandomCounterfactuals
+
+        # Random perturbations of the critic's size (critic/randcf.py), K as the critic's (8):
+        # the same number of samples per parent and draw; of a critic passed, only its K is taken.
+        rand = RandomCounterfactuals(k=getattr(critic, "k", 8))
+        if spec.random_slot:
+            slot = rand
+            kw.setdefault("name", name)
+        if spec.random_companion:
+            # The learned critic's samples cluster (docs/critic.md); random ones of its size
+            # spread: trace uses both, trace-randcf the random ones only.
+            kw.setdefault("companion", rand)
+    return cls(world, proposer, slot, **kw)

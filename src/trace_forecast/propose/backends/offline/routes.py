@@ -84,7 +84,9 @@ def _lane_heads(sc) -> list[tuple[object, np.ndarray]]:
     return _LANE_ORDERS.get(
         sc,
         "offline_lane_orders",
-        lambda: [(lane, pts) for lane in sc.lanes for pts in _allowed_orders(lane) if len(pts) >= 2],
+        lambda: [
+            (lane, pts) for lane in sc.lanes for pts in _allowed_orders(lane) if len(pts) >= 2
+        ],
     )
 
 
