@@ -134,6 +134,10 @@ def test_tree_counts_are_the_strategys_own(recorded):
         assert ex["root_full"] == h["tree"][0]["proposals"] == calls[0] * root_k
         assert ex["explore_checked"] == trace.explore
         assert gen + ex["root_full"] + ex["explore_checked"] == u["generated"]
+        # Rejected: the tree's, the exploration's, and at most every root answer's prefix again.
+        kept = sum(lv["proposals_kept"] + lv["counterfactuals_kept"] for lv in h["tree"])
+        low = gen - kept + ex["explore_checked"] - ex["explored"]
+        assert low <= u["rejected"] <= low + ex["root_full"]
         assert all(lv["counterfactuals"] > 0 for lv in h["tree"])  # TRACE runs its critic
         # Level l holds the generator's calls_l × k children, the critic K per child.
         assert [lv["proposals"] for lv in h["tree"]][1:] == [c * k for c in calls][1:]

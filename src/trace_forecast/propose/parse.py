@@ -113,6 +113,14 @@ class ParsedAnswer:
             steps = max(self.trajectories.shape[1] - 1, 0) if self.trajectories.ndim == 3 else 0
             self.controls = np.zeros((0, steps, 2))
 
+    def proposal(self, usage: Any, proposer: str) -> Any:
+        """This answer as the generator's :class:`~trace_forecast.core.Proposal` (controls too)."""
+        from ..core import Proposal
+
+        return Proposal(
+            self.trajectories, self.rationale, usage, proposer, self.dropped, controls=self.controls
+        )
+
 
 def _count(d: dict[str, int], code: str, n: int = 1) -> None:
     if n:

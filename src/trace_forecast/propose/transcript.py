@@ -151,11 +151,4 @@ class ReplayProposer:
             self.budget.reserve(usage.tokens)
             self.budget.commit(usage.tokens, usage)
         parsed = parse_for_request(redact(rec["response_text"]), request)
-        return Proposal(
-            parsed.trajectories,
-            parsed.rationale,
-            usage,
-            self.name,
-            parsed.dropped,
-            controls=parsed.controls,
-        )
+        return parsed.proposal(usage, self.name)

@@ -373,14 +373,7 @@ class VLMProposer(ABC):
         else:
             with self._state_lock:
                 self._consecutive_failures = 0
-        return Proposal(
-            parsed.trajectories,
-            parsed.rationale,
-            usage,
-            self.name,
-            parsed.dropped,
-            controls=parsed.controls,
-        )
+        return parsed.proposal(usage, self.name)
 
     def _message(self, what: str, fix: str) -> str:
         return redact(f"{self.name} at {self.endpoint}: {what}; {fix}")
