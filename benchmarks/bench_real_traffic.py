@@ -31,7 +31,6 @@ import json
 import logging
 import math
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -40,20 +39,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
+from _src_option import use_src
 
-def _pre_option(flag: str) -> str | None:
-    """An option's value read before the package is imported (``--src`` decides which one)."""
-    for i, arg in enumerate(sys.argv):
-        if arg == flag and i + 1 < len(sys.argv):
-            return sys.argv[i + 1]
-        if arg.startswith(flag + "="):
-            return arg.split("=", 1)[1]
-    return None
-
-
-_SRC = _pre_option("--src")
-if _SRC:
-    sys.path.insert(0, str(os.path.abspath(_SRC)))
+_SRC = use_src()
 
 # The package is imported after --src has put another tree first on the path.
 import trace_forecast  # noqa: E402

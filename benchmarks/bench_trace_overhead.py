@@ -6,6 +6,12 @@ bookkeeping, world-model checks, critic inference, memory, pruning and selection
 < 100 ms. Γ* is not needed for this (scoring is not timed), so it is not computed.
 
     python benchmarks/bench_trace_overhead.py [--tasks T1,T2] [--seed 0] [--no-critic] [--repeat 2]
+
+``--ab-critic``: the critic's share with HEAD's network step (``latent_offsets``, the network on
+every parent) against the current one (``CriticNet.infer``), in one process, update by update in
+turn with two TRACE instances on the same inputs (their outputs are the same bit for bit, so
+they do the same work): on a shared machine whose load changes by 2x between runs this is the
+ratio to trust, not one separate run against another.
 """
 
 from __future__ import annotations
@@ -54,7 +60,11 @@ def main() -> None:
         "--critic", default=None, help="critic checkpoint dir (default: the shipped one)"
     )
     ap.add_argument("--repeat", type=int, default=2, help="episodes per task (first warms caches)")
+    ap.add_argument("--ab-critic", action="store_true", help="old vs new critic path, interleaved")
     a = ap.parse_args()
+    if a.ab_critic:
+        ab_critic(a)
+        return
 
     from trace_forecast.bench.episode import episode_contexts, stable_seed
     from trace_forecast.bench.toolkit import default_toolkit
@@ -110,6 +120,65 @@ def main() -> None:
             f"{1e3 * statistics.mean(lat):12.1f} {statistics.mean(gen):10.0f}"
         )
     print(f"worst update: {1e3 * worst:.1f} ms (target < 100 ms) at {time.strftime('%H:%M:%S')}")
+
+
+def ab_critic(a) -> None:
+    """Per update, TRACE with HEAD's critic network step and with the current one, in turn."""
+    import numpy as np
+    import torch
+
+    from trace_forecast.bench.episode import episode_contexts, stable_seed
+    from trace_forecast.bench.toolkit import default_toolkit
+    from trace_forecast.critic import load_critic
+    from trace_forecast.critic.inference import CounterfactualCritic
+    from trace_forecast.reasoning import make_strategy
+
+    class HeadPath(CounterfactualCritic):
+        def _infer_offsets(self, sc, parents, t0_s, draws, temperature):
+            return self.latent_offsets(sc, parents, t0_s, draws=draws, temperature=temperature)
+
+    torch.set_num_threads(1)
+    tk = default_toolkit()
+    new = tk.load_critic() if a.critic is None else load_critic(a.critic)
+    old = HeadPath(new.cfg, new.net, new.text_table, backtrack=new.backtrack)
+    print("critic per update [ms], HEAD's network step (old) and the current one (new), in turn")
+    print(f"{'task':6s} {'old':>8s} {'new':>8s} {'ratio':>6s} {'own old':>8s} {'own new':>8s}")
+    tot = {"old": 0.0, "new": 0.0}
+    for task in a.tasks.split(","):
+        sc = tk.make_scenario(task)
+        ep = tk.make_episode(sc, a.seed)
+        crit = {k: _TimedCritic(c, "counterfactuals") for k, c in (("old", old), ("new", new))}
+        own = {"old": [], "new": []}
+        cs = {"old": [], "new": []}
+        for rep in range(a.repeat):
+            strat = {
+                k: make_strategy(
+                    "trace",
+                    world=tk.world_model(sc),
+                    critic=crit[k],
+                    proposer=tk.make_proposer("offline", None, a.seed),
+                )
+                for k in ("old", "new")
+            }
+            for ctx in episode_contexts(sc, ep, stable_seed(task, "trace", a.seed)):
+                res = {}
+                for k in ("old", "new") if len(own["old"]) % 2 == 0 else ("new", "old"):
+                    c0 = crit[k].s
+                    res[k] = strat[k].update(ctx)
+                    if rep == a.repeat - 1 or a.repeat == 1:
+                        own[k].append(res[k].own_s)
+                        cs[k].append(crit[k].s - c0)
+                fo, fn = (np.asarray(res[k].hypotheses) for k in ("old", "new"))
+                if not np.array_equal(fo, fn):
+                    raise SystemExit(f"{task}: the two critic paths gave different forecasts")
+        mo, mn = (1e3 * statistics.mean(cs[k]) for k in ("old", "new"))
+        oo, on = (1e3 * statistics.mean(own[k]) for k in ("old", "new"))
+        tot["old"] += mo
+        tot["new"] += mn
+        print(f"{task:6s} {mo:8.1f} {mn:8.1f} {mo / mn:6.2f} {oo:8.1f} {on:8.1f}")
+    print(
+        f"all    {tot['old']:8.1f} {tot['new']:8.1f} {tot['old'] / tot['new']:6.2f}  (sums of means)"
+    )
 
 
 if __name__ == "__main__":

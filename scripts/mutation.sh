@@ -39,6 +39,9 @@ FILES[reasoning]="src/trace_forecast/reasoning/*.py"
 TESTS[reasoning]="tests/test_reasoning_strategies.py tests/test_loop_strategies.py tests/test_props_selection.py tests/test_mutants_reasoning.py tests/test_seams_inputs.py tests/test_trace_selection.py tests/test_trace_randcf.py"
 FILES[episode]="src/trace_forecast/bench/episode.py"
 TESTS[episode]="tests/test_loop_score.py tests/test_bench_curve.py tests/test_seams_inputs.py tests/test_mutants_episode.py"
+# The real-stage bench run (13 s, paid by every mutant it covers) kills nothing the fake-toolkit tests miss
+# (episode's 5 survivors are equivalent, docs/testing.md).
+EXTRA[episode]="--deselect tests/test_bench_curve.py::test_short_bench_stores_the_curve"
 ORDER=(core metrics rules reasoning episode)
 
 modules=("$@")

@@ -115,9 +115,21 @@ class ScriptedCritic:
         return cf
 
 
-def context(sc, xy=(100.0, 100.0), t0_s=0.0, observations=None, index=1) -> UpdateContext:
-    state = np.array([xy[0], xy[1], 0.0, SPEED_MPS])
-    est = StateEstimate(t0_s, state, 0.5, 0.05, 0.2)
+def context(
+    sc,
+    xy=(100.0, 100.0),
+    t0_s=0.0,
+    observations=None,
+    index=1,
+    *,
+    heading=0.0,
+    speed=SPEED_MPS,
+    sigma_h=0.05,
+    sigma_v=0.2,
+    seed=0,
+) -> UpdateContext:
+    state = np.array([xy[0], xy[1], heading, speed])
+    est = StateEstimate(t0_s, state, 0.5, sigma_h, sigma_v)
     obs = observations if observations is not None else (Observation(t0_s, tuple(xy), 0.5),)
     return UpdateContext(
         scenario=sc,
@@ -125,7 +137,7 @@ def context(sc, xy=(100.0, 100.0), t0_s=0.0, observations=None, index=1) -> Upda
         observer_state=np.asarray(sc.observer.states(t0_s), float),
         observations=tuple(obs),
         update_index=index,
-        seed=0,
+        seed=seed,
     )
 
 

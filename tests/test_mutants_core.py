@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
+from test_loop_strategies import arc
 from trace_forecast.core import (
     REASONS,
     FeedbackExample,
@@ -99,19 +98,8 @@ def test_reason_codes_are_documented():
 
 
 def _arc(kappa: float, steps: int, dt: float, v: float) -> np.ndarray:
-    x = y = h = 0.0
-    out = [(x, y, h, v)]
-    for _ in range(steps):
-        s = v * dt
-        if kappa == 0:
-            x, y = x + s * math.cos(h), y + s * math.sin(h)
-        else:
-            h1 = h + kappa * s
-            x += (math.sin(h1) - math.sin(h)) / kappa
-            y += (math.cos(h) - math.cos(h1)) / kappa
-            h = h1
-        out.append((x, y, h, v))
-    return np.array(out)
+    # The loop tests' exact arc, from the origin heading east.
+    return arc(np.array([0.0, 0.0, 0.0, v]), kappa, steps, dt)
 
 
 def test_proposal_controls_given_or_inverted():

@@ -11,7 +11,9 @@ import pytest
 from test_reasoning_fakes import FakeCritic, FakeEpisode, FakeProposer, FakeWorld
 from trace_forecast.core import Observation
 from trace_forecast.errors import MissingExtra
+from trace_forecast.propose.budget import max_k_under_cap
 from trace_forecast.reasoning import METHODS, UpdateContext, make_strategy
+from trace_forecast.reasoning.giot import giot_plan
 from trace_forecast.reasoning.selection import farthest_point, max_waypoint_distance, select_n
 from trace_forecast.reasoning.tot import calls_per_level, segment_steps
 from trace_forecast.scenario.registry import make_scenario
@@ -117,11 +119,19 @@ def test_giot_iterates_without_concluding(sc):
     strat, prop = build("giot", sc)
     r = strat.update(contexts(sc)[1][0])
     ev = sc.spec.evaluation
+    k_cap = max_k_under_cap(sc.n_steps + 1)  # 37 of 31 waypoints under 16384 output tokens
+    n_iter, n_final = giot_plan(ev.n_hypotheses, ev.max_calls, k_cap)
+    assert (n_iter, n_final) == (8, 4)
     assert [q.round_index for q in prop.requests] == list(range(ev.max_calls))
-    assert all(q.strategy == "giot" and q.k == ev.n_hypotheses for q in prop.requests)
-    # The output is the last iteration's answer (re-proposed here with the same request).
-    last = FakeProposer(0).propose(prop.requests[-1]).trajectories
-    d = max_waypoint_distance(r.hypotheses, last).min(axis=1)
+    assert all(q.strategy == "giot" and q.k <= k_cap for q in prop.requests)
+    assert [q.final_n for q in prop.requests] == [0] * n_iter + [ev.n_hypotheses] * n_final
+    assert sum(q.k for q in prop.requests[n_iter:]) == ev.n_hypotheses
+    # The output is the final set: the last n_final answers (re-proposed with the same requests).
+    final = np.concatenate(
+        [FakeProposer(0).propose(q).trajectories for q in prop.requests[n_iter:]]
+    )
+    assert r.generated == ev.n_hypotheses == len(final)
+    d = max_waypoint_distance(r.hypotheses, final).min(axis=1)
     assert np.all(d < 1e-9)
 
 

@@ -65,16 +65,9 @@ def sc():
     return make_scenario("T1")
 
 
-def test_trace_output_opens_with_the_generators_best_supported_proposals(sc):
+def _generator_proposals(prop, world, reqs):
     from trace_forecast.reasoning.base import extend
 
-    prop = FakeProposer(0)
-    world = FakeWorld(sc)
-    strat = make_strategy("trace", world=world, proposer=prop, critic=FakeCritic())
-    strat.reset()
-    res = strat.update(_ctx(sc))
-    reqs = list(prop.requests)
-    assert reqs[0].horizon_steps == sc.n_steps  # the root answers whole-horizon forecasts
     # The generator's own whole-horizon proposals: the root's answers and the last level's
     # children (the fake proposer answers a request the same way twice).
     gen = [
@@ -83,7 +76,19 @@ def test_trace_output_opens_with_the_generators_best_supported_proposals(sc):
         if r.round_index in (0, 2)
     ]
     gen = np.concatenate(gen)
-    gen = gen[world.check(gen, reqs[0].t0_s).feasible]
+    return gen[world.check(gen, reqs[0].t0_s).feasible]
+
+
+def test_trace_output_opens_with_the_generators_best_supported_proposals(sc):
+    prop = FakeProposer(0)
+    world = FakeWorld(sc)
+    # Without the fan (lead_fan=(1, 1)) the lead is the generator's proposals only.
+    strat = make_strategy("trace", world=world, proposer=prop, critic=FakeCritic(), lead_fan=(1, 1))
+    strat.reset()
+    res = strat.update(_ctx(sc))
+    reqs = list(prop.requests)
+    assert reqs[0].horizon_steps == sc.n_steps  # the root answers whole-horizon forecasts
+    gen = _generator_proposals(prop, world, reqs)
     n_lead = res.extra["lead"]
     assert n_lead >= 2
     head = res.hypotheses[:n_lead]
@@ -95,6 +100,43 @@ def test_trace_output_opens_with_the_generators_best_supported_proposals(sc):
     assert res.feasible[:n_lead].all()
 
 
+def test_trace_lead_fans_its_best_forecasts_over_the_estimates_uncertainty(sc):
+    from trace_forecast.reasoning._model_based import start_fan
+    from trace_forecast.reasoning.base import controls_of
+    from trace_forecast.sim.kinematics import rollout
+
+    prop = FakeProposer(0)
+    world = FakeWorld(sc)
+    strat = make_strategy("trace", world=world, proposer=prop, critic=FakeCritic())
+    strat.reset()
+    ctx = _ctx(sc)
+    res = strat.update(ctx)
+    reqs = list(prop.requests)
+    gen = _generator_proposals(prop, world, reqs)
+    root = gen[: len(prop.propose(reqs[0]).trajectories)]  # the root's whole-horizon answers
+    n_lead = res.extra["lead"]
+    head = res.hypotheses[:n_lead]
+    eps = float(sc.spec.evaluation.epsilon_m)
+    assert n_lead <= 0.5 * int(sc.spec.evaluation.n_hypotheses)
+    # No two lead members within ε/2 of each other: the fan adds only where it differs.
+    d = max_waypoint_distance(head, head)
+    assert (d[~np.eye(n_lead, dtype=bool)] > 0.5 * eps).all()
+    # Each member is a generator proposal or one re-rooted at a start of the ±2σ fan: the same
+    # controls from a heading / speed on the grid.
+    grid = start_fan(ctx, 7, 7)
+    own = max_waypoint_distance(head, gen).min(axis=1) < 1e-9
+    fanned = 0
+    for m in head[~own]:
+        assert np.isclose(grid, m[0]).all(axis=1).any()
+        again = rollout(
+            np.repeat(m[:1], len(root), 0), controls_of(root, sc.dt_s), sc.dt_s, sc.limits
+        )
+        assert max_waypoint_distance(m[None], again).min() < 1e-6
+        fanned += 1
+    assert fanned >= 1 and own.sum() >= 1
+    assert res.extra["lead_fan_checked"] == 2 * (len(grid) - 1)  # two forecasts, centre left out
+
+
 def test_trace_requests_fit_the_output_token_cap(sc):
     prop = FakeProposer(0)
     strat = make_strategy("trace", world=FakeWorld(sc), proposer=prop, critic=FakeCritic())
@@ -103,6 +145,18 @@ def test_trace_requests_fit_the_output_token_cap(sc):
     for r in prop.requests:
         need = 1.25 * (r.k * (10 * (r.horizon_steps + 1) + 30) + 400)
         assert need <= 16384, (r.round_index, r.k, r.horizon_steps)
+
+
+def test_trace_root_fits_the_proposers_own_output_cap(sc):
+    # A backend with a smaller cap than 16384 gets a root request it can answer whole.
+    prop = FakeProposer(0)
+    prop.max_output_tokens = 6000
+    strat = make_strategy("trace", world=FakeWorld(sc), proposer=prop, critic=FakeCritic())
+    strat.reset()
+    strat.update(_ctx(sc))
+    root = prop.requests[0]
+    assert root.horizon_steps == sc.n_steps
+    assert root.k == max_k_under_cap(sc.n_steps + 1, 6000) < max_k_under_cap(sc.n_steps + 1)
 
 
 def test_max_k_under_cap_is_the_largest_that_fits():
@@ -119,8 +173,9 @@ def test_the_fused_farthest_point_loop_picks_as_numpy_does():
     rng = np.random.default_rng(3)
     tr = rng.normal(size=(50, 11, 4))[rng.integers(0, 50, 400)]  # copies: exact ties
     x, y = np.ascontiguousarray(tr[..., 0].T), np.ascontiguousarray(tr[..., 1].T)
+    xm, ym = np.ascontiguousarray(tr[..., 0]), np.ascontiguousarray(tr[..., 1])  # the kernel's
     for start in ([0], [5, 9, 3]):
-        got = fps_picks(x, y, np.asarray(start, np.int64), 60)
+        got = fps_picks(xm, ym, np.asarray(start, np.int64), 60)
         # The numpy loop of farthest_point, written out (first maximum on ties).
         picked = list(start)
         d = lambda j: ((x - x[:, j : j + 1]) ** 2 + (y - y[:, j : j + 1]) ** 2).max(axis=0)  # noqa: E731

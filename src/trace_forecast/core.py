@@ -192,6 +192,15 @@ class ProposalRequest:
         memory: the feedback memory (may be empty).
         round_index: which round/iteration of the strategy this is (0-based).
         seed: for backends that sample.
+        previous: ``(K, horizon_steps + 1, 4)`` the strategy's previous answer that this call
+            continues (GIoT: the last iteration's trajectories, or the part of the final set
+            already given), or None. Shown to the generator by the prompts that use it (GIoT);
+            proposers may ignore it (the offline proposer does).
+        final_n: the size N of the final set this call delivers part of (GIoT's concluding
+            calls); 0 for a call that does not conclude (GIoT's guided iterations, every other
+            strategy).
+        final_given: how many of the final set earlier calls gave already; where it is > 0,
+            ``previous`` holds exactly them and this call is asked for the next ``k``.
     """
 
     scenario: Any
@@ -206,6 +215,9 @@ class ProposalRequest:
     memory: FeedbackMemory | None = None
     round_index: int = 0
     seed: int = 0
+    previous: np.ndarray | None = None
+    final_n: int = 0
+    final_given: int = 0
 
 
 @dataclass(frozen=True)

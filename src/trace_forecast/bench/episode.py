@@ -101,10 +101,13 @@ _CRITIC: dict[int, Any] = {}
 
 def _critic(tk: Toolkit) -> Any:
     # One critic per process and toolkit: loading weights per episode would dominate small runs.
+    # The toolkit is kept beside its critic: keyed by id() alone, a collected toolkit's address
+    # could be reused by a new one, which would then get the old one's critic.
     key = id(tk)
-    if key not in _CRITIC:
-        _CRITIC[key] = tk.load_critic()
-    return _CRITIC[key]
+    held = _CRITIC.get(key)
+    if held is None or held[0] is not tk:
+        held = _CRITIC[key] = (tk, tk.load_critic())
+    return held[1]
 
 
 @dataclass

@@ -111,6 +111,9 @@ class CounterfactualCritic:
             "reach_m": sc.limits.max_speed_mps * sc.horizon_s,
             "centre": centre,
             "half": half,
+            # The last inference call's local rasters and network memory (local_raster_distinct,
+            # CriticNet.infer): TRACE's calls of one update share their first state.
+            "last_call": {},
         }
 
     def _check(self, parents: np.ndarray) -> np.ndarray:
@@ -180,6 +183,40 @@ class CounterfactualCritic:
         z = torch.from_numpy(noise).to(dev) if noise is not None else None
         return self.net(feats.to(dev), lmap.to(dev), ctx["rule_ids"].to(dev), text, z)
 
+    def _infer_offsets(
+        self, sc, parents: np.ndarray, t0_s: float | np.ndarray, draws: int, temperature: float
+    ):
+        """:meth:`latent_offsets` for inference (inside ``torch.inference_mode``), the same values
+        bit for bit: the local raster and the network's map memory once per distinct first state
+        (:meth:`CriticNet.infer <trace_forecast.critic.model.CriticNet.infer>`), and the
+        observer's track once when all parents start at one time."""
+        from .model import local_raster_distinct, traj_features
+
+        torch = self._torch
+        ctx = self.scene(sc)
+        B, T, _ = parents.shape
+        steps = sc.dt_s * np.arange(T)
+        if np.ndim(t0_s) == 0:  # one update (TRACE's call): one time grid for all parents
+            obs_xy = np.broadcast_to(sc.observer.states(float(t0_s) + steps)[:, :2], (B, T, 2))
+        else:
+            t0 = np.broadcast_to(np.asarray(t0_s, dtype=float), (B,))
+            obs_xy = sc.observer.states(t0[:, None] + steps)[..., :2]
+        feats = torch.from_numpy(
+            traj_features(parents, obs_xy, ctx["reach_m"], sc.limits.max_speed_mps)
+        )
+        st = ctx["st"]
+        lmap, slots = local_raster_distinct(
+            st.grid, st.extent, parents, ctx["reach_m"], self.cfg, ctx["last_call"]
+        )
+        dev = self.device
+        text = ctx["rule_text"].to(dev) if ctx["rule_text"] is not None else None
+        noise = self.noise(parents, t0_s, draws, temperature)
+        z = torch.from_numpy(noise).to(dev) if noise is not None else None
+        cache = ctx["last_call"] if dev.type == "cpu" else None  # elsewhere lmap.to copies
+        return self.net.infer(
+            feats.to(dev), lmap.to(dev), slots, ctx["rule_ids"].to(dev), text, z, cache
+        )
+
     def controls(self, sc, parents: np.ndarray, offsets) -> Any:
         """Parent controls plus latent offsets → controls ``(B, K, T-1, 2)`` inside the limits."""
         return self._from_latent(
@@ -228,7 +265,7 @@ class CounterfactualCritic:
         if B == 0:
             return np.zeros((0, K, T, 4))
         with self._torch.inference_mode():
-            off = self.latent_offsets(scenario, p, t0_s, draws=draws, temperature=temperature)
+            off = self._infer_offsets(scenario, p, t0_s, draws, temperature)
             off = off.reshape(B * K, T - 1, 2)  # (B·K, T-1, 2)
             zp = self._parent_latent(scenario, p, off.device)
             rows = np.repeat(np.arange(B), K)

@@ -48,6 +48,57 @@ class _Block(nn.Module):
         return q + self.ff(self.n3(q))
 
 
+def _cross_kv(mha: nn.MultiheadAttention, mem: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The keys and values ``(L, U, E)`` of ``mha`` for memories ``mem (U, L, E)``, computed as
+    :func:`torch.nn.functional.multi_head_attention_forward` computes them."""
+    E = mha.embed_dim
+    kv = F.linear(mem.transpose(1, 0), mha.in_proj_weight[E:], mha.in_proj_bias[E:])
+    return kv[..., :E], kv[..., E:]
+
+
+def _cross_attention_shared(
+    mha: nn.MultiheadAttention,
+    x: torch.Tensor,
+    kv: tuple[torch.Tensor, torch.Tensor],
+    slots: np.ndarray | None,
+) -> torch.Tensor:
+    """``mha(x, m, m, need_weights=False)[0]`` with ``m = mem[slots]``, from the keys and values
+    ``kv`` of the distinct memories (:func:`_cross_kv`), without building ``m``.
+
+    ``x (B, n, d)`` queries, ``slots (B,)`` the memory of each query row (None: ``U = B``). The
+    operations of :func:`torch.nn.functional.multi_head_attention_forward`'s path for
+    ``need_weights=False`` (packed projection, ``scaled_dot_product_attention``, output
+    projection), with the key/value projection done once per distinct memory. With one memory
+    (the usual call) the B parents' queries go through one attention call of ``B·n`` rows per
+    head instead of ``B`` calls of ``n``: attention rows are independent, so only the per-call
+    overhead goes. Bit for bit the same as the module on torch 2.13's CPU kernels (checked on
+    TRACE's recorded calls by ``benchmarks/compare_critic_outputs.py``; rerun it after a torch
+    upgrade: a kernel whose rounding depends on the row count would show there).
+    """
+    E, H = mha.embed_dim, mha.num_heads
+    hd = E // H
+    B, n, _ = x.shape
+    k, v = kv
+    L, U, _ = k.shape
+    q = F.linear(x.transpose(1, 0), mha.in_proj_weight[:E], mha.in_proj_bias[:E])  # (n, B, E)
+    if U == 1:
+        qh = q.reshape(n * B, H, hd).transpose(0, 1)[None]  # (1, H, n·B, hd)
+        kh = k.reshape(L, H, hd).transpose(0, 1)[None]
+        vh = v.reshape(L, H, hd).transpose(0, 1)[None]
+        o = F.scaled_dot_product_attention(qh, kh, vh)[0]  # (H, n·B, hd)
+        o = o.transpose(0, 1).reshape(n * B, E)
+    else:
+        if slots is not None:
+            idx = torch.from_numpy(np.asarray(slots, dtype=np.int64)).to(k.device)
+            k, v = k[:, idx], v[:, idx]  # (L, B, E)
+        qh = q.view(n, B * H, hd).transpose(0, 1).view(B, H, n, hd)
+        kh = k.reshape(L, B * H, hd).transpose(0, 1).view(B, H, L, hd)
+        vh = v.reshape(L, B * H, hd).transpose(0, 1).view(B, H, L, hd)
+        o = F.scaled_dot_product_attention(qh, kh, vh).permute(2, 0, 1, 3).reshape(n * B, E)
+    o = F.linear(o, mha.out_proj.weight, mha.out_proj.bias)
+    return o.view(n, B, E).transpose(1, 0)
+
+
 class CriticNet(nn.Module):
     """N_φ: (trajectory, local map, constraints) → K sequences of latent control offsets."""
 
@@ -88,6 +139,81 @@ class CriticNet(nn.Module):
             nn.init.normal_(self.head[-1].weight, std=0.02)
             nn.init.normal_(self.head[-1].bias, std=0.1)
 
+    def _traj_tokens(self, traj: torch.Tensor) -> torch.Tensor:
+        """``traj (B, T, 8)`` → trajectory tokens ``(B, ceil(T / traj_patch), d)``."""
+        B, T, _ = traj.shape
+        tp = self.cfg.traj_patch
+        # Trajectory patches of tp waypoints (the last one repeated to fill): 3x fewer tokens.
+        n_tok = -(-T // tp)
+        pad = n_tok * tp - T
+        if pad:
+            traj = torch.cat([traj, traj[:, -1:].expand(B, pad, -1)], dim=1)
+        return self.traj_in(traj.reshape(B, n_tok, -1)) + self.traj_pos[:n_tok]
+
+    def _memory(
+        self, local_map: torch.Tensor, rule_ids: torch.Tensor, rule_text: torch.Tensor | None
+    ) -> torch.Tensor:
+        """Map patch and constraint tokens ``(U, n_patch + R, d)`` for ``local_map (U, 14, G, G)``."""
+        U = local_map.shape[0]
+        m = self.patch(local_map).flatten(2).transpose(1, 2) + self.map_pos
+        c = self.rule_emb(rule_ids)
+        if self.text_proj is not None and rule_text is not None:
+            c = c + self.text_proj(rule_text)
+        return torch.cat([m, c.unsqueeze(0).expand(U, -1, -1)], dim=1)
+
+    def _memory_weights_version(self) -> tuple:
+        """The weights the memory's keys and values depend on, with their in-place versions (an
+        optimiser step or ``load_state_dict`` bumps them): a change must not reuse a cache."""
+        ps = [self.patch.weight, self.patch.bias, self.map_pos, self.rule_emb.weight]
+        if self.text_proj is not None:
+            ps += [self.text_proj.weight, self.text_proj.bias]
+        for blk in self.blocks:
+            ps += [blk.cross_attn.in_proj_weight, blk.cross_attn.in_proj_bias]
+        return tuple((id(p), p._version) for p in ps)
+
+    def infer(
+        self,
+        traj: torch.Tensor,
+        local_map: torch.Tensor,
+        slots: np.ndarray | None,
+        rule_ids: torch.Tensor,
+        rule_text: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+        cache: dict | None = None,
+    ) -> torch.Tensor:
+        """:meth:`forward` for inference (no autograd), with the map memory computed once per
+        distinct first state: ``local_map (U, 14, G, G)`` holds the U distinct local rasters and
+        ``slots (B,)`` which one each parent uses (None: U = B, parent b uses raster b).
+        ``cache``: a dict for one scenario (one ``rule_ids``, ``rule_text``) that keeps the last
+        memory's keys and values, reused for the same ``local_map`` object while the weights
+        stay as they are (TRACE's three calls of one update share the root's raster).
+
+        The same operations as :meth:`forward` on the same values, so the same outputs bit for
+        bit: the map tokens and the cross-attention's keys and values depend only on a parent's
+        first state, and one call's parents (the children of one tree level) share it, so
+        computing them for each parent repeated the same work B times (the local raster, the
+        patch convolution, the key/value projections and the copies of the memory: about 40 %
+        of a call's time; the cross-attention over one memory is also one call, not B).
+        """
+        T = traj.shape[1]
+        q = self._traj_tokens(traj)
+        key = (id(local_map), self._memory_weights_version())
+        hit = cache.get("memory") if cache is not None else None
+        if hit is not None and hit[0] == key:
+            kvs = hit[1]
+        else:
+            mem = self._memory(local_map, rule_ids, rule_text)  # (U, L, d)
+            kvs = [_cross_kv(blk.cross_attn, mem) for blk in self.blocks]
+            if cache is not None:
+                # The entry keeps its map alive, so no later map can reuse that id while it lives.
+                cache["memory"] = (key, kvs, local_map)
+        for blk, kv in zip(self.blocks, kvs, strict=True):
+            h = blk.n1(q)
+            q = q + blk.self_attn(h, h, h, need_weights=False)[0]
+            q = q + _cross_attention_shared(blk.cross_attn, blk.n2(q), kv, slots)
+            q = q + blk.ff(blk.n3(q))
+        return self._decode(q, T, noise)
+
     def forward(
         self,
         traj: torch.Tensor,
@@ -102,21 +228,16 @@ class CriticNet(nn.Module):
         ``M`` is K (one draw per head) or a multiple of K: ``M = D·K`` gives D latent draws per head
         (sample ``m`` uses head ``m mod K``) from one pass of the trunk, so extra draws cost only
         the small noise MLP. Without a noise branch ``M = K``."""
-        B, T, _ = traj.shape
-        tp = self.cfg.traj_patch
-        # Trajectory patches of tp waypoints (the last one repeated to fill): 3x fewer tokens.
-        n_tok = -(-T // tp)
-        pad = n_tok * tp - T
-        if pad:
-            traj = torch.cat([traj, traj[:, -1:].expand(B, pad, -1)], dim=1)
-        q = self.traj_in(traj.reshape(B, n_tok, -1)) + self.traj_pos[:n_tok]
-        m = self.patch(local_map).flatten(2).transpose(1, 2) + self.map_pos
-        c = self.rule_emb(rule_ids)
-        if self.text_proj is not None and rule_text is not None:
-            c = c + self.text_proj(rule_text)
-        mem = torch.cat([m, c.unsqueeze(0).expand(B, -1, -1)], dim=1)
+        T = traj.shape[1]
+        q = self._traj_tokens(traj)
+        mem = self._memory(local_map, rule_ids, rule_text)
         for blk in self.blocks:
             q = blk(q, mem)
+        return self._decode(q, T, noise)
+
+    def _decode(self, q: torch.Tensor, T: int, noise: torch.Tensor | None) -> torch.Tensor:
+        """Trajectory tokens after the blocks ``(B, n_tok, d)`` → offsets ``(B, M, T-1, 2)``."""
+        B = q.shape[0]
         # Each head emits coefficients of a smooth (piecewise-linear) offset profile over the steps:
         # manoeuvres are a few control phases, not per-step jitter.
         q = self.out_norm(q)
@@ -188,15 +309,69 @@ def local_raster(
     Written for speed (this is about a fifth of the critic's latency): float32 coordinates,
     sampling from a crop of the raster (:func:`_crop`), and one preallocated output.
     """
-    B = parents.shape[0]
+    origin, h0 = local_frames(parents)
+    return _local_raster(grid, extent, origin, np.cos(h0), np.sin(h0), reach_m, cfg)
+
+
+def first_state_slots(parents: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Rows of ``parents (B, T, 4)`` with distinct first positions and headings (bit for bit),
+    and the slot ``(B,)`` of each parent among them (None when all B are distinct)."""
+    key = np.ascontiguousarray(parents[:, 0, :3], dtype=np.float64).view(np.uint64)  # exact
+    if len(key) and (key == key[0]).all():
+        return np.zeros(1, dtype=np.int64), np.zeros(len(key), dtype=np.int64)
+    _, first, slots = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(key):
+        return np.arange(len(key)), None
+    return first, slots.reshape(-1)
+
+
+def local_raster_distinct(
+    grid: torch.Tensor,
+    extent: tuple[float, float, float, float],
+    parents: np.ndarray,
+    reach_m: float,
+    cfg: CriticConfig,
+    cache: dict | None = None,
+) -> tuple[torch.Tensor, np.ndarray | None]:
+    """:func:`local_raster` once per distinct first state: ``(U, 14, G, G)`` and the slots of
+    :func:`first_state_slots` (parent b's raster is row ``slots[b]``; None: row b).
+
+    The same rasters bit for bit: a parent's raster depends only on its first state, the sines
+    and cosines are taken as there, and the crop covers the same points. ``cache``: a dict for
+    one scenario and config that keeps the last call's rasters (TRACE's calls of one update
+    share their first state, the root's)."""
+    first, slots = first_state_slots(parents)
+    key = np.ascontiguousarray(parents[first, 0, :3]).tobytes()  # all the rasters depend on
+    hit = cache.get("raster") if cache is not None else None
+    if hit is not None and hit[0] == key:
+        return hit[1], slots
+    origin, h0 = local_frames(parents)
+    c, s = np.cos(h0), np.sin(h0)
+    lmap = _local_raster(grid, extent, origin[first], c[first], s[first], reach_m, cfg)
+    if cache is not None:
+        cache["raster"] = (key, lmap)  # one assignment: a concurrent reader sees old or new
+    return lmap, slots
+
+
+def _local_raster(
+    grid: torch.Tensor,
+    extent: tuple[float, float, float, float],
+    origin: np.ndarray,
+    cos_h: np.ndarray,
+    sin_h: np.ndarray,
+    reach_m: float,
+    cfg: CriticConfig,
+) -> torch.Tensor:
+    """:func:`local_raster` for frames given by origins ``(B, 2)`` [m] and heading cosines and
+    sines ``(B,)``."""
+    B = origin.shape[0]
     G = cfg.raster_px
     side = cfg.raster_span * 2 * reach_m
     u = np.linspace(-0.2 * side, 0.8 * side, G)  # more room ahead than behind
     w = np.linspace(-0.5 * side, 0.5 * side, G)
     U, W = (a.astype(np.float32) for a in np.meshgrid(u, w))  # rows: lateral, columns: ahead
-    origin, h0 = local_frames(parents)
-    c = np.cos(h0).astype(np.float32)[:, None, None]
-    s = np.sin(h0).astype(np.float32)[:, None, None]
+    c = cos_h.astype(np.float32)[:, None, None]
+    s = sin_h.astype(np.float32)[:, None, None]
     xmin, ymin, xmax, ymax = extent
     C, H, Wd = grid.shape
     # Pixel coordinates (cell centres at integers, as grid_sample's align_corners=True).

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 from urllib.parse import urlparse
 
 from ..core import Usage
@@ -129,3 +130,16 @@ def max_k_under_cap(n_waypoints: int, cap_tokens: int = OUTPUT_TOKEN_CAP) -> int
     real VLM is never asked for more than it can write (e.g. 37 of 31 waypoints under 16384)."""
     per = TOKENS_PER_WAYPOINT * int(n_waypoints) + TOKENS_PER_TRAJECTORY
     return max(1, int((cap_tokens / HEADROOM - RATIONALE_TOKENS) // per))
+
+
+def output_token_cap(proposer: Any) -> int:
+    """The output tokens one answer of ``proposer`` may hold: its ``max_output_tokens`` where it
+    has one (the VLM backends), else the common cap :data:`OUTPUT_TOKEN_CAP`."""
+    cap = getattr(proposer, "max_output_tokens", None)
+    return int(cap) if cap else OUTPUT_TOKEN_CAP
+
+
+def k_cap_of(proposer: Any, horizon_steps: int) -> int:
+    """The most trajectories of ``horizon_steps + 1`` waypoints one answer of ``proposer`` holds
+    (:func:`max_k_under_cap` under :func:`output_token_cap`)."""
+    return max_k_under_cap(int(horizon_steps) + 1, output_token_cap(proposer))

@@ -214,6 +214,31 @@ def describe_request(request: ProposalRequest) -> str:
     return "\n\n".join(parts)
 
 
+def previous_text(request: ProposalRequest) -> str:
+    """``request.previous`` (the strategy's previous answer) as numbered lines, waypoints
+    downsampled like the feedback examples, with each one's speed profile; ``""`` when none."""
+    prev = request.previous
+    if prev is None or len(prev) == 0:
+        return ""
+    return "\n".join(
+        f"  {i}. {_pts(downsample(t[:, :2]))}, speed {_f(t[0, 3], 2)} -> {_f(t[-1, 3], 2)} m/s"
+        for i, t in enumerate(np.asarray(prev, dtype=float), 1)
+    )
+
+
+def request_stage(request: ProposalRequest) -> str:
+    """Where an iterating strategy's call stands (a prompt with ``stages`` picks its text by it):
+    ``start`` / ``iterate`` (not concluding, without / with a previous answer), ``conclude`` /
+    ``final`` (the first part of the final set, with / without one), ``final_more`` (a later
+    part: ``previous`` holds the ``final_given`` already given)."""
+    has_previous = request.previous is not None and len(request.previous) > 0
+    if request.final_n <= 0:
+        return "iterate" if has_previous else "start"
+    if request.final_given > 0:
+        return "final_more"
+    return "conclude" if has_previous else "final"
+
+
 def prompt_fields(request: ProposalRequest) -> dict[str, object]:
     """The fields every prompt template may use."""
     return {
@@ -225,4 +250,12 @@ def prompt_fields(request: ProposalRequest) -> dict[str, object]:
         "dt_s": _f(request.scenario.dt_s, 2),
         "start_xy": _xy(start_row(request)[:2], 2),
         "round_index": request.round_index,
+        "iteration": request.round_index + 1,
+        "stage": request_stage(request),
+        "previous": previous_text(request),
+        "previous_count": 0 if request.previous is None else len(request.previous),
+        "final_n": request.final_n,
+        "final_given": request.final_given,
+        "final_first": request.final_given + 1,
+        "final_last": request.final_given + request.k,
     }

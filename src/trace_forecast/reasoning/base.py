@@ -179,8 +179,12 @@ class Strategy(ABC):
         strategy: str,
         round_index: int,
         memory: FeedbackMemory | None = None,
+        previous: np.ndarray | None = None,
+        final_n: int = 0,
+        final_given: int = 0,
     ) -> Proposal:
-        """One generator call, counted against ``max_calls``; raises BudgetExceeded past it."""
+        """One generator call, counted against ``max_calls``; raises BudgetExceeded past it.
+        ``previous``, ``final_n``, ``final_given``: see :class:`~trace_forecast.core.ProposalRequest`."""
         sc = ctx.scenario
         if self.proposer is None:
             raise ValueError(f"strategy {self.name!r} needs a proposer; pass one to make_strategy")
@@ -202,6 +206,9 @@ class Strategy(ABC):
             round_index=int(round_index),
             # A different seed per call so repeated expansions of similar nodes can differ.
             seed=int(ctx.seed) * 1000 + self._acc["calls"],
+            previous=None if previous is None else np.asarray(previous, float),
+            final_n=int(final_n),
+            final_given=int(final_given),
         )
         prop = self.proposer.propose(req)
         u: Usage = prop.usage

@@ -41,12 +41,12 @@ def farthest_point(
     # x and y as (T, M) arrays: the max over time is then an elementwise maximum across rows of
     # M values (vectorised over the candidates), several times faster than reducing short rows.
     tr = np.asarray(traj, float)
-    x, y = np.ascontiguousarray(tr[..., 0].T), np.ascontiguousarray(tr[..., 1].T)
-
     if m * n >= 20_000:  # large selections (TRACE's): the fused loop, the same picks
         from ._fps_kernel import fps_picks
 
-        return fps_picks(x, y, start.astype(np.int64), int(n)).astype(int)
+        xm, ym = np.ascontiguousarray(tr[..., 0]), np.ascontiguousarray(tr[..., 1])  # (M, T)
+        return fps_picks(xm, ym, start.astype(np.int64), int(n)).astype(int)
+    x, y = np.ascontiguousarray(tr[..., 0].T), np.ascontiguousarray(tr[..., 1].T)
 
     def sq_to(j: int) -> np.ndarray:
         # max_waypoint_distance(traj, traj[j])², unrolled in place: one pick is the hot loop.

@@ -20,21 +20,35 @@ the output-token cap (kept as candidates; their first segments are the first lev
 slot beside the critic (random perturbations of the critic's size, ``critic/randcf.py``);
 control-space exploration around the feasible candidates at the end; and an output that opens with
 the generator's best-supported proposals (``selection.supported_cover``) before farthest-point
-sampling fills the rest.
+sampling fills the rest. The lead also holds the two best-supported root forecasts re-rooted over
+± 2 σ of the estimate's heading and speed (the lead's fan, thinned at ε/2; docs/strategies.md).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from ..core import FeedbackExample, FeedbackMemory
 from .base import UpdateContext, UpdateResult, controls_of
-from .selection import farthest_point, supported_cover
+from .selection import farthest_point, max_waypoint_distance, supported_cover
 from .tot import ToT
 
 _PER_LEVEL = 2  # memory examples of each kind added per level: keeps prompts small
+
+
+def _apart(traj: np.ndarray, radius_m: float) -> np.ndarray:
+    """Indices of a greedy pass over ``traj (M, T, >=2)`` in order keeping each member farther
+    than ``radius_m`` (max-waypoint distance) from every one kept before it: the lead's rule of
+    :func:`~.selection.supported_cover`, so a fan adds members only where they differ."""
+    d = max_waypoint_distance(traj, traj)
+    keep: list[int] = []
+    for i in range(len(traj)):
+        if not keep or d[i, keep].min() > radius_m:
+            keep.append(i)
+    return np.asarray(keep, int)
 
 
 class TRACE(ToT):
@@ -55,11 +69,17 @@ class TRACE(ToT):
         root_full: the root call asks whole-horizon trajectories (the generator's own forecasts,
             kept as candidates); their first segments are the tree's first level. ``root_k``: how
             many (default: as many as one answer holds under the output-token cap,
-            :func:`~trace_forecast.propose.budget.max_k_under_cap`, at most N).
+            :func:`~trace_forecast.propose.budget.k_cap_of`: under the proposer's own
+            ``max_output_tokens`` where it has one, else 16384; at most N).
         explore: control-space samples around the feasible candidates at the end (latent offsets
             ~ N(0, σ²) over three segments, :func:`~trace_forecast.critic.randcf.perturb`, σ
             log-uniform over ``explore_sigma``: from a nudge to the whole control space), filtered
             by F; 0: none. Not part of the critic slot: ``trace-randcf`` has them too.
+        lead_fan: ``(headings, speeds)``: the ``lead_fan_top`` best-supported proposals are also
+            re-rooted at a grid of start states over ± 2 σ of the estimate's heading and speed
+            (:func:`~._model_based.start_fan`, the spread the model-based baselines use), the
+            feasible ones joining the lead after their proposal: the likely manoeuvre under the
+            estimate's own uncertainty. ``(1, 1)`` or ``lead_fan_top = 0``: none.
         companion: a second critic slot whose samples join the critic's for every child (``trace``
             pairs the learned critic with :class:`~trace_forecast.critic.randcf.RandomCounterfactuals`:
             the critic's samples cluster, the random ones of its size spread); None: the critic only.
@@ -86,6 +106,8 @@ class TRACE(ToT):
         root_k: int | None = None,
         explore: int = 2048,
         explore_sigma: tuple[float, float] = (0.03, 1.0),
+        lead_fan: tuple[int, int] | None = (7, 7),
+        lead_fan_top: int = 2,
         companion: Any | None = None,
         name: str | None = None,
     ) -> None:
@@ -106,6 +128,8 @@ class TRACE(ToT):
         self.companion = companion
         self.explore = int(explore)
         self.explore_sigma = (float(explore_sigma[0]), float(explore_sigma[1]))
+        self.lead_fan = None if lead_fan is None else (int(lead_fan[0]), int(lead_fan[1]))
+        self.lead_fan_top = int(lead_fan_top)
         self.reset()
 
     def reset(self) -> None:
@@ -130,9 +154,10 @@ class TRACE(ToT):
             return k
         if self.root_k is not None:
             return int(self.root_k)
-        from ..propose.budget import max_k_under_cap
+        from ..propose.budget import k_cap_of
 
-        return min(int(sc.spec.evaluation.n_hypotheses), max_k_under_cap(sc.n_steps + 1))
+        # Under this proposer's own output cap (a backend's max_output_tokens, else 16384).
+        return min(int(sc.spec.evaluation.n_hypotheses), k_cap_of(self.proposer, sc.n_steps))
 
     def _keep_full(self, ctx: UpdateContext, children: np.ndarray, end: int) -> np.ndarray:
         # The root's whole-horizon answers are the generator's own forecasts: checked once,
@@ -186,9 +211,54 @@ class TRACE(ToT):
         n_lead = int(self.lead_max * n_out)
         if len(gen) and n_lead > 0:
             lead = gen[supported_cover(cands[gen], self.lead_radius * eps, n_lead)]
+            # The fan grows from the generator's best-supported whole-horizon forecasts (the
+            # root's answers): tree leaves that brake early cluster and would out-vote them.
+            full = n_tree + np.arange(len(self._full))
+            top = full[supported_cover(self._full, self.lead_radius * eps, self.lead_fan_top)]
+            fan, owner = self._fan(ctx, cands[top])
+            if len(fan):
+                at = len(cands)
+                cands = np.concatenate([cands, fan])
+                feas = np.concatenate([feas, np.ones(len(fan), bool)])
+                # The lead's first, each fanned forecast with its fan, then the rest of the lead.
+                parts = [
+                    np.concatenate([[top[i]], at + np.flatnonzero(owner == i)])
+                    for i in range(len(top))
+                ]
+                rest = lead[~np.isin(lead, top)]
+                lead = np.concatenate([rest[:1], *parts, rest[1:]]).astype(int)
+                lead = lead[_apart(cands[lead], self.lead_radius * eps)][:n_lead]
             self._acc["lead"] = lead
             self._acc["extra"]["lead"] = len(lead)
         return cands, feas
+
+    def _fan(self, ctx: UpdateContext, top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``top (L, T, 4)`` re-rooted at the start fan (their controls from each start state), the
+        F-feasible ones ``(M, T, 4)`` and the index into ``top`` each came from ``(M,)``."""
+        sc = ctx.scenario
+        if self.lead_fan is None:  # the lead's budget, on CV's grid (√n headings × n/√n speeds)
+            n = max(1, int(self.lead_max * int(sc.spec.evaluation.n_hypotheses)))
+            nh = math.ceil(math.sqrt(n))
+            nv = math.ceil(n / nh)
+        else:
+            nh, nv = self.lead_fan
+        if len(top) == 0 or nh * nv <= 1:
+            return top[:0], np.zeros(0, int)
+        from ..sim.kinematics import rollout
+        from ._model_based import start_fan
+
+        starts = start_fan(ctx, nh, nv)  # (S, 4), the estimate itself at the centre if odd
+        centre = np.all(np.isclose(starts, self.initial_state(ctx)), axis=1)
+        starts = starts[~centre]  # the proposal itself is already in the lead
+        u = controls_of(top, sc.dt_s)
+        out = rollout(
+            np.tile(starts, (len(top), 1)), np.repeat(u, len(starts), axis=0), sc.dt_s, sc.limits
+        )
+        owner = np.repeat(np.arange(len(top)), len(starts))
+        f = self.check(out, ctx.t0_s).feasible
+        self.count_generated(f)
+        self._acc["extra"]["lead_fan_checked"] = len(out)
+        return out[f], owner[f]
 
     # --- seeds from the previous update ----------------------------------------------------
     def _seeds(self, ctx: UpdateContext) -> np.ndarray:

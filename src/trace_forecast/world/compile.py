@@ -13,10 +13,15 @@ A uniform grid over the box lists, for every cell, the parts that a separating-a
 separate from the cell grown by the footprint circumradius (a small superset of the parts within
 reach). A footprint centred in a cell lies within its circumradius of the centre, so it can only
 touch parts the cell lists. Cells a single part covers are flagged "full": any footprint centred
-there touches that part's layer. All in numpy, about 5-60 ms per map.
+there touches that part's layer. Where the non-empty cells list many groups on average (kerbs
+all along a road: T4, T5), the cell is halved, nested exactly in the coarse grid, with the coarse
+cells' "full" flags and reach, so that only the lists the kernels read get shorter. All in numpy,
+about 10-250 ms per map.
 
 Lanes become segment arrays with their own grid (a segment is listed in the cells its half-width
-capsule can reach), used for the point-in-lane tests of the road and channel rules.
+capsule can reach), used for the point-in-lane tests of the road and channel rules; per cell, a
+row in a small table of distinct rows says what the lanes decide wherever that is the same for
+every point of the cell (``_lane_rows``).
 """
 
 from __future__ import annotations
@@ -35,6 +40,10 @@ from ..scenario.scenario import Lane, Scenario
 # Layer indices; the kernels set map.* reason bits from them.
 LAYER_OFFROAD, LAYER_COLLISION, LAYER_RESTRICTED = 0, 1, 2
 _MAX_CELLS = 250_000  # bounds compile time and memory (a few MB)
+# Halve the map's cell where its non-empty cells list at least this many groups on average (the
+# road maps T4 / T5: about 2; sparse obstacle maps: about 1.1-1.4, where the 4x larger arrays
+# cost more in cache misses than the shorter lists save; measured, docs/world.md "Speed").
+_REFINE_GROUPS = 1.6
 # How far [m] a part may reach beyond the leader's edge line and still join its group (a group
 # half-plane lies that much nearer the road than the leader's own edge; any value is sound).
 _GROUP_TOL_M = 0.02
@@ -68,6 +77,7 @@ class MapArrays:
     # normal x, y, offset d [m] (every member part lies in {p . n <= d - margin_m}), size
     cell_bit: np.ndarray  # (N,) int64 per cell item: its reason bit, 1 << (5 + layer)
     sweep_reach_m: float = 0.0  # lists also cover a footprint centred this much outside the cell
+    lane_cell_m: float = 0.0  # the unrefined cell [m], the lane grid's largest cell
 
 
 @dataclass(frozen=True)
@@ -92,6 +102,10 @@ class LaneArrays:
     cell_simple: np.ndarray  # (nx*ny,) int64: 1 where in_items decides membership for the cell
     in_start: np.ndarray  # (nx*ny+1,) int64 CSR into in_items
     in_items: np.ndarray  # segments whose lane surely contains every point of a simple cell
+    # What a cell's lanes decide (``_lane_rows``), as an index per cell into a table of the
+    # distinct rows (a few dozen; the table stays in the L1 cache, the index is 4 bytes a cell).
+    cell_row_id: np.ndarray | None = None  # (nx*ny,) int32 into row_table
+    row_table: np.ndarray | None = None  # (R, 8)
 
 
 def _polys(geom) -> list[Polygon]:
@@ -184,9 +198,11 @@ def compile_map(
     pad = 2 * radius + 1.0
     box = np.array([xmin - pad, ymin - pad, xmax + pad, ymax + pad])
     w, h = box[2] - box[0], box[3] - box[1]
+    auto = cell_m is None
     if cell_m is None:
         cell_m = max(radius, math.sqrt(w * h / _MAX_CELLS))
     nx, ny = math.ceil(w / cell_m), math.ceil(h / cell_m)
+    lane_cell = cell_m  # (the map's cell before any refinement below)
 
     layers = [
         (LAYER_OFFROAD, _polys(shapely.box(*box).difference(nav))),
@@ -216,12 +232,62 @@ def compile_map(
         c = 0.5 * (r.min(axis=0) + r.max(axis=0))
         circle[i] = (c[0], c[1], np.linalg.norm(r - c, axis=1).max())
 
-    n_cells = nx * ny
     # Half the longest step the speed limit allows (or half a cell): then the cell of a step's
     # chord midpoint lists every part that step's swept footprint can touch.
     step_m = sc.limits.max_speed_mps * sc.dt_s * (1.0 + 1e-6)
     reach = max(0.5 * cell_m, 0.5 * step_m) if sweep else 0.0
     grow = radius + reach + 10 * margin_m + 1e-9 * max(w, h)
+    parts = (rings, ring_layer, vstart, verts, normals, emin, emax)
+    lists = _cell_lists(parts, box, cell_m, nx, ny, grow, margin_m)
+    start, axis = lists[0], lists[3]
+    cell_of = np.repeat(np.arange(nx * ny), np.diff(start))
+    n_groups = np.bincount(cell_of, weights=axis[:, 7] > 0, minlength=nx * ny)
+    listed = np.diff(start) > 0
+    if (
+        auto
+        and listed.any()
+        and n_groups[listed].mean() >= _REFINE_GROUPS
+        and 4 * nx * ny <= _MAX_CELLS
+    ):
+        # Cells list many groups (kerbs all along a road): halve the cell, which shortens the
+        # lists that the per-step proof reads. The fine grid nests in the coarse one exactly
+        # (half the side, the same origin, twice the counts: a point's coarse cell is its fine
+        # cell's parent, float for float), and the "full" flags are the coarse cell's, so every
+        # verdict, first step and fast-path reason bit stays what the coarse grid gives; the
+        # reach (sub-step chords, the lists' growth) stays that of the coarse cell too.
+        full = lists[2]
+        cell_m, nx, ny = 0.5 * cell_m, 2 * nx, 2 * ny
+        lists = _cell_lists(parts, box, cell_m, nx, ny, grow, margin_m)
+        q = np.arange(nx * ny)
+        lists = (*lists[:2], full[(q // nx) // 2 * (nx // 2) + (q % nx) // 2], *lists[3:])
+    start, cell_items, full, axis, bit = lists
+    return MapArrays(
+        box=box,
+        cell_m=float(cell_m),
+        nx=nx,
+        ny=ny,
+        part_layer=np.asarray(ring_layer, dtype=np.int64),
+        part_vstart=vstart,
+        part_circle=circle,
+        verts=verts,
+        normals=normals,
+        emin=emin,
+        emax=emax,
+        cell_start=start,
+        cell_items=cell_items,
+        cell_full=full,
+        cell_axis=axis,
+        cell_bit=bit,
+        sweep_reach_m=float(reach),
+        lane_cell_m=float(lane_cell),
+    )
+
+
+def _cell_lists(parts, box, cell_m, nx, ny, grow, margin_m):
+    """The cell lists of a grid (see module docstring): ``(cell_start, cell_items, cell_full,
+    cell_axis, cell_bit)`` as ``MapArrays`` holds them (items grouped, ``group_cell_items``)."""
+    rings, ring_layer, vstart, verts, normals, emin, emax = parts
+    n_cells = nx * ny
     cells_l, items_l, edges_l = [], [], []
     full = np.zeros(n_cells, dtype=np.int64)
     for i, r in enumerate(rings):
@@ -239,25 +305,8 @@ def compile_map(
     axis = np.c_[normals[edges], emax[edges] + margin_m, emin[edges] - margin_m][order]
     bit = (1 << (5 + np.asarray(ring_layer, dtype=np.int64)[items]))[order]
     perm, group = group_cell_items(start, cell_items, axis, bit, vstart, verts, margin_m)
-    return MapArrays(
-        box=box,
-        cell_m=float(cell_m),
-        nx=nx,
-        ny=ny,
-        part_layer=np.asarray(ring_layer, dtype=np.int64),
-        part_vstart=vstart,
-        part_circle=circle,
-        verts=verts,
-        normals=normals,
-        emin=emin,
-        emax=emax,
-        cell_start=start,
-        cell_items=cell_items[perm],
-        cell_full=full,
-        cell_axis=np.ascontiguousarray(np.c_[axis[perm], group]),
-        cell_bit=bit[perm],
-        sweep_reach_m=float(reach),
-    )
+    axis = np.ascontiguousarray(np.c_[axis[perm], group])
+    return start, cell_items[perm], full, axis, bit[perm]
 
 
 @njit(cache=True)
@@ -320,13 +369,13 @@ def _lane_grid(seg_a, seg_b, hw, seg_lane, grid: MapArrays) -> _Grid:
     """A grid over the lanes (within the map's box) with cells of a quarter of the narrowest lane
     width (at most the map's cell, at most ``_MAX_CELLS`` cells)."""
     if len(seg_a) == 0:
-        return _Grid(grid.box, grid.cell_m, 1, 1)
+        return _Grid(grid.box, grid.lane_cell_m or grid.cell_m, 1, 1)
     r = hw[seg_lane][:, None] + 1e-6
     lo = np.maximum(np.minimum(seg_a, seg_b) - r, grid.box[:2]).min(axis=0)
     hi = np.minimum(np.maximum(seg_a, seg_b) + r, grid.box[2:]).max(axis=0)
     box = np.r_[lo, np.maximum(hi, lo + 1e-3)]
     w, h = box[2] - box[0], box[3] - box[1]
-    cell = min(grid.cell_m, 0.25 * hw.min())
+    cell = min(grid.lane_cell_m or grid.cell_m, 0.25 * hw.min())
     cell = max(cell, math.sqrt(w * h / _MAX_CELLS), 1e-3)
     return _Grid(box, float(cell), math.ceil(w / cell), math.ceil(h / cell))
 
@@ -375,8 +424,21 @@ def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
     items = np.concatenate(items_l) if items_l else np.zeros(0, dtype=np.int64)
     start, cell_items, _ = _csr(grid.nx * grid.ny, cells.astype(np.int64), items.astype(np.int64))
     flags_a = np.asarray(flags, dtype=np.int64)
-    simple, in_start, in_items = _lane_cells(grid, start, cell_items, seg_a, seg_b, seg_lane,
-                                             flags_a, hw)  # fmt: skip
+    simple, in_start, in_items, multi_start, multi_items = _lane_cells(
+        grid, start, cell_items, seg_a, seg_b, seg_lane, flags_a, hw
+    )
+    lane_dir = np.asarray(direction, dtype=np.int64)
+    lane_channel = np.asarray(channel, dtype=np.int64)
+    lane_speed = np.asarray(speed, dtype=float)
+    # Simple cells and those only a lane's several segments make general: their containing
+    # segments (a cell is in at most one of the two lists).
+    n_cells = grid.nx * grid.ny
+    cells2 = np.r_[np.repeat(np.arange(n_cells), np.diff(in_start)),
+                   np.repeat(np.arange(n_cells), np.diff(multi_start))]  # fmt: skip
+    c_start, c_items, _ = _csr(n_cells, cells2.astype(np.int64), np.r_[in_items, multi_items])
+    multi = np.diff(multi_start) > 0
+    table, row_id = _lane_rows(simple, multi, c_start, c_items, seg_a, seg_b, seg_lane,
+                               lane_dir, lane_channel, lane_speed)  # fmt: skip
     return LaneArrays(
         seg_a=seg_a,
         seg_b=seg_b,
@@ -387,14 +449,16 @@ def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
         nx=grid.nx,
         ny=grid.ny,
         lane_halfw=hw,
-        lane_dir=np.asarray(direction, dtype=np.int64),
-        lane_channel=np.asarray(channel, dtype=np.int64),
-        lane_speed=np.asarray(speed, dtype=float),
+        lane_dir=lane_dir,
+        lane_channel=lane_channel,
+        lane_speed=lane_speed,
         cell_start=start,
         cell_items=cell_items,
         cell_simple=simple,
         in_start=in_start,
         in_items=in_items,
+        cell_row_id=row_id,
+        row_table=table,
     )
 
 
@@ -410,7 +474,8 @@ def _lane_cells(grid, start, items, seg_a, seg_b, seg_lane, flags, hw, slack=1e-
     n_cells = grid.nx * grid.ny
     cell_of = np.repeat(np.arange(n_cells), np.diff(start))
     if len(items) == 0:
-        return np.zeros(n_cells, dtype=np.int64), np.zeros(n_cells + 1, dtype=np.int64), items
+        z = np.zeros(n_cells + 1, dtype=np.int64)
+        return np.zeros(n_cells, dtype=np.int64), z, items, z, items
     c = grid.cell_m
     ix, iy = cell_of % grid.nx, cell_of // grid.nx
     x0, y0 = grid.box[0] + ix * c, grid.box[1] + iy * c
@@ -440,12 +505,77 @@ def _lane_cells(grid, start, items, seg_a, seg_b, seg_lane, flags, hw, slack=1e-
     out = np.sqrt(d2) - half_diag > w + slack
     out |= ((f & 1) != 0) & (t * length < -half_diag - slack)
     out |= ((f & 2) != 0) & ((t - 1.0) * length > half_diag + slack)
-    general = np.zeros(n_cells, dtype=bool)
-    general[cell_of[~inside & ~out]] = True
+    partial = np.zeros(n_cells, dtype=bool)
+    partial[cell_of[~inside & ~out]] = True
+    general = partial.copy()
     key = cell_of[inside] * (len(hw) + 1) + seg_lane[items[inside]]
     uniq, count = np.unique(key, return_counts=True)
     general[uniq[count > 1] // (len(hw) + 1)] = True
     simple = ~general
     keep = inside & simple[cell_of]
     in_start, in_items, _ = _csr(n_cells, cell_of[keep].astype(np.int64), items[keep])
-    return simple.astype(np.int64), in_start, in_items
+    # Cells general only because a lane contains them through several segments (e.g. along a
+    # curve): the segments that contain all of them (for ``_lane_rows``).
+    keep = inside & (general & ~partial)[cell_of]
+    multi_start, multi_items, _ = _csr(n_cells, cell_of[keep].astype(np.int64), items[keep])
+    return simple.astype(np.int64), in_start, in_items, multi_start, multi_items
+
+
+def _lane_rows(simple, multi, c_start, c_items, seg_a, seg_b, seg_lane, lane_dir, lane_channel,
+               lane_speed) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per lane cell, what its lanes decide for every point of the cell, so that the kernel reads
+    one row instead of the cell's list and each segment's properties: ``(table (R, 8), row_id
+    (nx*ny,) int32)``, the distinct rows ``kind, vlim, nd, d1x, d1y, d2x, d2y, pair`` and each
+    cell's index into them.
+
+    ``c_start, c_items``: per cell, the segments that contain every point of it (the simple
+    cells' lists, and those of the ``multi`` cells: general only because one lane contains them
+    through several segments). ``kind`` 1: such a cell without channel segments and with at most
+    two directed segments; ``vlim`` the largest speed limit of its segments' lanes (-1 if none,
+    inf if one has none, as the kernel's list loop gives), ``nd`` the number of directed
+    segments and ``d1``, ``d2`` their vectors (``seg_b - seg_a``, as the kernel computes them)
+    times the lane's direction (+-1, so ``h . d`` is exactly the kernel's ``along * direction``;
+    ``d2 = d1`` if only one). ``pair`` 1: both are segments of one lane, whose direction at a
+    point is that of the nearer one; where ``h . d1`` and ``h . d2`` have the same sign either
+    gives the verdict, otherwise the kernel reads the lists. ``kind`` 0 (an all-zero row): any
+    other cell; the kernel reads its lists as before."""
+    n_cells = len(simple)
+    row = np.zeros((n_cells, 8))
+    cell_of = np.repeat(np.arange(n_cells), np.diff(c_start))
+    lane = seg_lane[c_items]
+    dirl = lane_dir[lane]
+    directed = dirl != 0
+    chan = np.zeros(n_cells, dtype=np.int64)
+    np.add.at(chan, cell_of, lane_channel[lane])
+    nd = np.zeros(n_cells, dtype=np.int64)
+    np.add.at(nd, cell_of, directed.astype(np.int64))
+    vlim = np.full(n_cells, -1.0)
+    np.maximum.at(vlim, cell_of, lane_speed[lane])
+    fast = ((simple != 0) | multi) & (chan == 0) & (nd <= 2)
+    d = (seg_b[c_items] - seg_a[c_items]) * dirl[:, None].astype(float)
+    di = np.flatnonzero(directed)  # list order within each cell (CSR)
+    dc = cell_of[di]
+    first = np.r_[True, dc[1:] != dc[:-1]][: len(di)]
+    second = np.r_[False, dc[1:] == dc[:-1]][: len(di)]
+    row[:, 0], row[:, 1], row[:, 2] = 1.0, vlim, nd
+    row[dc[first], 3:5] = d[di[first]]
+    row[dc[first], 5:7] = d[di[first]]
+    row[dc[second], 5:7] = d[di[second]]  # nd <= 2 on fast cells: at most one second
+    # A pair: the second directed segment's lane is the first one's.
+    sec = di[second]
+    prev = di[np.flatnonzero(second) - 1]
+    row[dc[second], 7] = (lane[sec] == lane[prev]).astype(float)
+    row[~fast] = 0.0
+    # Distinct rows: a fast row is a function of its cell's first and second directed segments,
+    # its count of them and its vlim, so an integer key of those finds them (np.unique over
+    # whole rows costs about a second on a 250,000-cell grid).
+    n_seg = len(seg_a) + 1
+    s1 = np.full(n_cells, -1, dtype=np.int64)
+    s2 = np.full(n_cells, -1, dtype=np.int64)
+    s1[dc[first]] = c_items[di[first]]
+    s2[dc[second]] = c_items[sec]
+    _, v_rank = np.unique(vlim, return_inverse=True)
+    key = ((v_rank.reshape(-1) * n_seg + s1 + 1) * n_seg + s2 + 1) * 3 + np.minimum(nd, 2)
+    key = np.where(fast, key + 1, 0)  # 0: every other cell, an all-zero row
+    _, pick, row_id = np.unique(key, return_index=True, return_inverse=True)
+    return np.ascontiguousarray(row[pick]), row_id.reshape(-1).astype(np.int32)

@@ -108,7 +108,8 @@ def _reach(hl, hw, c, s, ux, uy):
 def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
                  part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
                  ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
-                 lane_dir, lane_channel, lane_speed, fast, out_bits, out_first):  # fmt: skip
+                 lane_dir, lane_channel, lane_speed, lrid, lrow, fast, out_bits,
+                 out_first):  # fmt: skip
     """Kernel 1: every check but COLREG, waypoint by waypoint; sets out_bits / out_first.
 
     At waypoint k: the speed column and the separation (waypoint k), the step k-1 -> k (so it
@@ -176,6 +177,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
     # can place a point within rounding of a cell border in the neighbour cell, which is safe:
     # cell lists and the "full" / "simple" flags are built with slack far above rounding.
     icell, ilcell = 1.0 / cell, 1.0 / lcell
+    use_rows = len(lrid) == lnx * lny  # compile.py's ``_lane_rows`` (else: the lists only)
     scs = np.empty((T, 2))  # per trajectory: sin, cos of each waypoint's heading
     stp = np.empty((T, 2))  # per trajectory: chord [m] and heading change [rad] of step k-1 -> k
     for b in range(B):
@@ -294,27 +296,45 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
             sh, ch = scs[k, 0], scs[k, 1]
             hit = 0
             inside = not (x < x_lo or x > x_hi or y < y_lo or y > y_hi)
-            q = 0
-            if inside:
-                q = min(int((y - y_lo) * icell), ny - 1) * nx + min(int((x - x_lo) * icell), nx - 1)
             # Lanes (wrong way / oncoming lane, lane speed limits, Rule 9).
             if n_seg > 0 and not (fast and hit):
                 j0 = j1 = ql = f0 = f1 = 0
-                simple = False
+                simple = row_done = a1 = a2 = False
                 if inside and not (x < lx_lo or x > lx_hi or y < ly_lo or y > ly_hi):
                     ql = min(int((y - ly_lo) * ilcell), lny - 1) * lnx + min(
                         int((x - lx_lo) * ilcell), lnx - 1
                     )
                     # A simple cell (decided at compile time) lists the segments that contain
                     # all of it: no need to read its candidate list (an empty one acts alike).
+                    lr = lrid[ql] if use_rows else 0
+                    if use_rows and lrow[lr, 0] != 0.0:
+                        # A cell one row decides (compile.py, ``_lane_rows``): the verdict of
+                        # the list loops below, without their dependent loads. The headings
+                        # that agree with each directed segment (along * direction >= 0):
+                        a1 = ch * lrow[lr, 3] + sh * lrow[lr, 4] >= 0.0
+                        a2 = ch * lrow[lr, 5] + sh * lrow[lr, 6] >= 0.0
+                        # Two segments of one lane that disagree: the nearer one decides.
+                        row_done = lrow[lr, 7] == 0.0 or a1 == a2
+                    if row_done:
+                        vlim = lrow[lr, 1]
+                        contra = lrow[lr, 2] > 0.0 and not a1 and not a2
+                        if vlim >= 0.0 and v > vlim * (1.0 + rel) + 1e-9:
+                            hit |= SPEED
+                        run = run + 1 if contra else 0
+                        if cf_on and run > 0 and run * dt > cf_s + 1e-9:
+                            hit |= ONCOMING if cf_s > 0.0 else WRONG
                     simple = lsimple[ql] != 0
-                    if simple:
+                    if row_done:
+                        pass
+                    elif simple:
                         f0, f1 = lin_s[ql], lin_s[ql + 1]
                         j0, j1 = 0, 1
                     else:
                         j0, j1 = ls[ql], ls[ql + 1]
                         f0, f1 = j0, j1
-                if j0 == j1:
+                if row_done:
+                    pass
+                elif j0 == j1:
                     run = 0
                 else:
                     directed = False
@@ -479,7 +499,10 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 hits = 0
                 if not inside:
                     hits = 1 << MAP0  # a centre outside the box is off-road
-                else:
+                else:  # (the cell is only needed where the proof below fails)
+                    q = min(int((y - y_lo) * icell), ny - 1) * nx + min(
+                        int((x - x_lo) * icell), nx - 1
+                    )
                     hits = cfull[q] << MAP0
                     j0, j1 = cs[q], cs[q + 1]
                     if j0 < j1 and not (fast and hits):
@@ -799,18 +822,25 @@ def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cful
                  part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
                  ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
                  lane_dir, lane_channel, lane_speed, fast, out_bits, out_first, hsig=None,
-                 out_enc=None):  # fmt: skip
+                 out_enc=None, lane_row=None):  # fmt: skip
     """Judge ``traj (B, T, 4)``; write reason bits and the first violating index (T if none).
 
     ``hsig`` (B,): the heading sigma [rad] of each trajectory's start (Rule 14(c) doubt; zeros if
     None); ``out_enc`` (B,) int64 receives the encounter class (index into ENCOUNTERS).
 
     Batch kernels rather than one loop calling per-trajectory helpers: numba passes arrays to a
-    helper with reference counting, which cost more than a short trajectory's checks."""
+    helper with reference counting, which cost more than a short trajectory's checks.
+
+    ``lane_row``: ``(LaneArrays.cell_row_id, LaneArrays.row_table)`` (None: the kernel reads
+    the lane lists only; the verdicts are the same)."""
+    if lane_row is None:
+        lane_row = (np.zeros(0, dtype=np.int32), np.zeros((1, 8)))
+    lrid, lrow = lane_row
     _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
                  part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
                  ls, li, lsimple, lin_s, lin_i, seg_a, seg_b, seg_lane, seg_flags, lane_hw,
-                 lane_dir, lane_channel, lane_speed, fast, out_bits, out_first)  # fmt: skip
+                 lane_dir, lane_channel, lane_speed, lrid, lrow, fast, out_bits,
+                 out_first)  # fmt: skip
     B = traj.shape[0]
     if out_enc is None:
         out_enc = np.zeros(B, dtype=np.int64)

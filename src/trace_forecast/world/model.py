@@ -213,7 +213,7 @@ class WorldModel:
             m.part_circle, m.verts, m.normals, m.emin, m.emax, ln.box, ln.cell_m, ln.nx, ln.ny,
             ln.cell_start, ln.cell_items, ln.cell_simple, ln.in_start, ln.in_items, ln.seg_a,
             ln.seg_b, ln.seg_lane, ln.seg_flags, ln.lane_halfw, ln.lane_dir, ln.lane_channel,
-            ln.lane_speed, fast, bits, first, hsig, enc,
+            ln.lane_speed, fast, bits, first, hsig, enc, (ln.cell_row_id, ln.row_table),
         )  # fmt: skip
         if self.scenario.recording is not None:  # recorded traffic: every other vehicle
             bits, first = self._agents_check(traj, float(t0_s), bits, first, fast)
