@@ -1141,17 +1141,6 @@ def _fanned(sc, wm, **kw):
     return t, t.update(_ctx(sc))
 
 
-@pytest.mark.parametrize(("lead_max", "per_top"), [(0.5, 4), (5 / 8, 6), (1 / 8, 0), (0.25, 2)])
-def test_trace_default_fan_is_the_leads_budget_on_cvs_grid(lead_max, per_top):
-    # lead_fan=None: n = lead_max * N start states on a ceil(sqrt n) x ceil(n / .) grid (4 = 2x2,
-    # 5 -> 3x2, 2 -> 2x1), the centre (the proposal itself) left out; n = 1: no fan.
-    sc, wm = _scene(N_OUT, 5)
-    _, r = _fanned(sc, wm, lead_fan=None, lead_max=lead_max, lead_fan_top=1)
-    assert r.extra.get("lead_fan_checked", 0) == per_top
-    base = _fanned(sc, wm, lead_fan=(1, 1), lead_max=lead_max, lead_fan_top=1)[1]
-    assert r.generated == base.generated + per_top  # every fanned trajectory is counted
-
-
 def test_trace_fan_edges():
     sc, wm = _scene(N_OUT, 5)
     t, r = _fanned(sc, wm, lead_fan=(1, 1))
@@ -1168,11 +1157,27 @@ def test_trace_fan_edges():
     assert len(fan) == len(owner) == 16 and owner.tolist() == [0] * 8 + [1] * 8
 
 
-def test_apart_keeps_members_farther_than_the_radius():
-    from trace_forecast.reasoning.trace import _apart
+def test_thin_keeps_members_farther_than_the_radius():
+    from trace_forecast.reasoning.selection import thin
 
-    k = _apart(_lines([0.0, 1.0, 1.5, 2.0, 3.0]), 1.0)
+    lines = _lines([0.0, 1.0, 1.5, 2.0, 3.0])
+    k = thin(lines, 1.0, 10)
     assert k.tolist() == [0, 2, 4] and k.dtype.kind == "i"  # 1.0 away is not farther
+    assert thin(lines, 1.0, 2).tolist() == [0, 2]  # at most n_max, in order
+    assert thin(lines[::-1], 1.0, 10).tolist() == [0, 2, 4]  # the given order decides
+    assert thin(lines, 1.0, 0).tolist() == [] and thin(lines[:0], 1.0, 3).tolist() == []
+    assert thin(lines, 1.0, 0).dtype.kind == thin(lines[:0], 1.0, 3).dtype.kind == "i"
+    assert thin(lines[:1], 1.0, 3).tolist() == [0]  # a single member is kept
+
+
+def test_every_fan_member_is_counted_in_generated_and_rejected():
+    sc, wm = _scene(N_OUT, 5)
+    r = _fanned(sc, wm, lead_fan=(3, 3), lead_fan_top=1)[1]
+    base = _fanned(sc, wm, lead_fan=(1, 1), lead_fan_top=1)[1]
+    n = r.extra["lead_fan_checked"]
+    assert n == 8  # 3 x 3 less the centre
+    assert r.generated == base.generated + n
+    assert base.rejected <= r.rejected <= base.rejected + n
 
 
 def test_the_fused_farthest_point_loop_reads_x_and_y():

@@ -164,24 +164,36 @@ class CounterfactualCritic:
         ``noise (B, M, noise_dim)``: the latent draws (training passes its own); None: the
         deterministic per-call draws of :meth:`noise` (``draws``, ``temperature``).
         """
-        from .model import local_raster, traj_features
+        from .model import local_raster
 
         torch = self._torch
-        ctx = self.scene(sc)
-        T = parents.shape[1]
-        t0 = np.broadcast_to(np.asarray(t0_s, dtype=float), (parents.shape[0],))
-        times = t0[:, None] + sc.dt_s * np.arange(T)
-        obs_xy = sc.observer.states(times)[..., :2]
-        feats = torch.from_numpy(
-            traj_features(parents, obs_xy, ctx["reach_m"], sc.limits.max_speed_mps)
-        )
+        ctx, feats, text = self._features(sc, parents, t0_s)
         lmap = local_raster(ctx["st"].grid, ctx["st"].extent, parents, ctx["reach_m"], self.cfg)
         dev = self.device
-        text = ctx["rule_text"].to(dev) if ctx["rule_text"] is not None else None
         if noise is None:
             noise = self.noise(parents, t0_s, draws, temperature)
         z = torch.from_numpy(noise).to(dev) if noise is not None else None
         return self.net(feats.to(dev), lmap.to(dev), ctx["rule_ids"].to(dev), text, z)
+
+    def _features(self, sc, parents: np.ndarray, t0_s: float | np.ndarray):
+        """The scene context, the trajectory features ``(B, T, 8)`` (a tensor) and the rules' text
+        embedding (on the device, or None). The observer's track is computed once when all
+        parents start at one time (one update's call), per parent otherwise: the same values."""
+        from .model import traj_features
+
+        ctx = self.scene(sc)
+        B, T, _ = parents.shape
+        steps = sc.dt_s * np.arange(T)
+        if np.ndim(t0_s) == 0:
+            obs_xy = np.broadcast_to(sc.observer.states(float(t0_s) + steps)[:, :2], (B, T, 2))
+        else:
+            t0 = np.broadcast_to(np.asarray(t0_s, dtype=float), (B,))
+            obs_xy = sc.observer.states(t0[:, None] + steps)[..., :2]
+        feats = self._torch.from_numpy(
+            traj_features(parents, obs_xy, ctx["reach_m"], sc.limits.max_speed_mps)
+        )
+        text = ctx["rule_text"].to(self.device) if ctx["rule_text"] is not None else None
+        return ctx, feats, text
 
     def _infer_offsets(
         self, sc, parents: np.ndarray, t0_s: float | np.ndarray, draws: int, temperature: float
@@ -190,26 +202,15 @@ class CounterfactualCritic:
         bit for bit: the local raster and the network's map memory once per distinct first state
         (:meth:`CriticNet.infer <trace_forecast.critic.model.CriticNet.infer>`), and the
         observer's track once when all parents start at one time."""
-        from .model import local_raster_distinct, traj_features
+        from .model import local_raster_distinct
 
         torch = self._torch
-        ctx = self.scene(sc)
-        B, T, _ = parents.shape
-        steps = sc.dt_s * np.arange(T)
-        if np.ndim(t0_s) == 0:  # one update (TRACE's call): one time grid for all parents
-            obs_xy = np.broadcast_to(sc.observer.states(float(t0_s) + steps)[:, :2], (B, T, 2))
-        else:
-            t0 = np.broadcast_to(np.asarray(t0_s, dtype=float), (B,))
-            obs_xy = sc.observer.states(t0[:, None] + steps)[..., :2]
-        feats = torch.from_numpy(
-            traj_features(parents, obs_xy, ctx["reach_m"], sc.limits.max_speed_mps)
-        )
+        ctx, feats, text = self._features(sc, parents, t0_s)
         st = ctx["st"]
         lmap, slots = local_raster_distinct(
             st.grid, st.extent, parents, ctx["reach_m"], self.cfg, ctx["last_call"]
         )
         dev = self.device
-        text = ctx["rule_text"].to(dev) if ctx["rule_text"] is not None else None
         noise = self.noise(parents, t0_s, draws, temperature)
         z = torch.from_numpy(noise).to(dev) if noise is not None else None
         cache = ctx["last_call"] if dev.type == "cpu" else None  # elsewhere lmap.to copies

@@ -2,7 +2,7 @@
 answer each time, and gives its final set at the end (the paper's GIoT baseline, Sec. V-B).
 
 With C calls per update, N outputs and ``k_cap`` trajectories per answer (as many as one answer
-holds under the proposer's output-token cap, :func:`k_cap_of`), the final set takes the last
+holds under the proposer's output-token cap, :func:`~trace_forecast.propose.budget.k_cap_of`), the final set takes the last
 ``F = ceil(N / k_cap)`` calls (at most C) and the first ``C − F`` calls are the guided,
 non-concluding iterations:
 
@@ -23,10 +23,8 @@ import math
 
 import numpy as np
 
-from ..propose.budget import k_cap_of, output_token_cap
+from ..propose.budget import k_cap_of
 from .base import Strategy, UpdateContext, extend
-
-__all__ = ["GIoT", "giot_plan", "k_cap_of", "output_token_cap"]
 
 
 def giot_plan(n_out: int, n_calls: int, k_cap: int) -> tuple[int, int]:
@@ -74,9 +72,7 @@ class GIoT(Strategy):
         parts: list[np.ndarray] = []
         given = 0
         for j in range(n_final):
-            k = min(k_cap, n_out - given)
-            if k <= 0:
-                break
+            k = min(k_cap, n_out - given)  # > 0: F calls hold N, and answers are cut to k
             # Once part of the final set is given, the next part sees it (to continue it, not
             # repeat it); until then the call concludes from the last iteration's answer.
             shown = np.concatenate(parts) if given else previous

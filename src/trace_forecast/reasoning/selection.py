@@ -15,7 +15,7 @@ from ..kinematics import max_waypoint_distance
 
 # The metric itself lives with the kinematics (one definition; coverage's kernels are its fast
 # exact twin); re-exported here, where it has always been importable from.
-__all__ = ["farthest_point", "max_waypoint_distance", "select_n"]
+__all__ = ["farthest_point", "max_waypoint_distance", "select_n", "supported_cover", "thin"]
 
 
 def farthest_point(
@@ -110,7 +110,23 @@ def supported_cover(traj: np.ndarray, radius_m: float, n_max: int) -> np.ndarray
     near = max_waypoint_distance(traj, traj) <= radius_m
     support = near.sum(axis=1)
     order = np.lexsort((np.arange(m), -support))  # most supported first, then candidate order
-    covered = np.zeros(m, bool)
+    return _take_apart(near, order, n_max)
+
+
+def thin(traj: np.ndarray, radius_m: float, n_max: int) -> np.ndarray:
+    """Indices of the members of ``traj (M, T, >=2)``, in their own order, that lie farther than
+    ``radius_m`` from every member kept before them (at most ``n_max``): :func:`supported_cover`'s
+    rule with the order given instead of by support (TRACE thins its lead with it)."""
+    m = len(traj)
+    if m == 0 or n_max <= 0:
+        return np.zeros(0, int)
+    return _take_apart(max_waypoint_distance(traj, traj) <= radius_m, np.arange(m), n_max)
+
+
+def _take_apart(near: np.ndarray, order: np.ndarray, n_max: int) -> np.ndarray:
+    """Walk ``order``, taking each member not ``near`` (a symmetric within-radius matrix) a taken
+    one, until all are near a taken one or ``n_max`` are taken."""
+    covered = np.zeros(len(near), bool)
     picked: list[int] = []
     for i in order:
         if covered[i]:

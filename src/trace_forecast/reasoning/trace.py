@@ -26,29 +26,16 @@ sampling fills the rest. The lead also holds the two best-supported root forecas
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from ..core import FeedbackExample, FeedbackMemory
 from .base import UpdateContext, UpdateResult, controls_of
-from .selection import farthest_point, max_waypoint_distance, supported_cover
+from .selection import farthest_point, supported_cover, thin
 from .tot import ToT
 
 _PER_LEVEL = 2  # memory examples of each kind added per level: keeps prompts small
-
-
-def _apart(traj: np.ndarray, radius_m: float) -> np.ndarray:
-    """Indices of a greedy pass over ``traj (M, T, >=2)`` in order keeping each member farther
-    than ``radius_m`` (max-waypoint distance) from every one kept before it: the lead's rule of
-    :func:`~.selection.supported_cover`, so a fan adds members only where they differ."""
-    d = max_waypoint_distance(traj, traj)
-    keep: list[int] = []
-    for i in range(len(traj)):
-        if not keep or d[i, keep].min() > radius_m:
-            keep.append(i)
-    return np.asarray(keep, int)
 
 
 class TRACE(ToT):
@@ -106,7 +93,7 @@ class TRACE(ToT):
         root_k: int | None = None,
         explore: int = 2048,
         explore_sigma: tuple[float, float] = (0.03, 1.0),
-        lead_fan: tuple[int, int] | None = (7, 7),
+        lead_fan: tuple[int, int] = (7, 7),
         lead_fan_top: int = 2,
         companion: Any | None = None,
         name: str | None = None,
@@ -128,7 +115,7 @@ class TRACE(ToT):
         self.companion = companion
         self.explore = int(explore)
         self.explore_sigma = (float(explore_sigma[0]), float(explore_sigma[1]))
-        self.lead_fan = None if lead_fan is None else (int(lead_fan[0]), int(lead_fan[1]))
+        self.lead_fan = (int(lead_fan[0]), int(lead_fan[1]))
         self.lead_fan_top = int(lead_fan_top)
         self.reset()
 
@@ -227,7 +214,7 @@ class TRACE(ToT):
                 ]
                 rest = lead[~np.isin(lead, top)]
                 lead = np.concatenate([rest[:1], *parts, rest[1:]]).astype(int)
-                lead = lead[_apart(cands[lead], self.lead_radius * eps)][:n_lead]
+                lead = lead[thin(cands[lead], self.lead_radius * eps, n_lead)]
             self._acc["lead"] = lead
             self._acc["extra"]["lead"] = len(lead)
         return cands, feas
@@ -236,12 +223,7 @@ class TRACE(ToT):
         """``top (L, T, 4)`` re-rooted at the start fan (their controls from each start state), the
         F-feasible ones ``(M, T, 4)`` and the index into ``top`` each came from ``(M,)``."""
         sc = ctx.scenario
-        if self.lead_fan is None:  # the lead's budget, on CV's grid (√n headings × n/√n speeds)
-            n = max(1, int(self.lead_max * int(sc.spec.evaluation.n_hypotheses)))
-            nh = math.ceil(math.sqrt(n))
-            nv = math.ceil(n / nh)
-        else:
-            nh, nv = self.lead_fan
+        nh, nv = self.lead_fan
         if len(top) == 0 or nh * nv <= 1:
             return top[:0], np.zeros(0, int)
         from ..sim.kinematics import rollout
