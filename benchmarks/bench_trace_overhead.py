@@ -7,6 +7,10 @@ bookkeeping, world-model checks, critic inference, memory, pruning and selection
 
     python benchmarks/bench_trace_overhead.py [--tasks T1,T2] [--seed 0] [--no-critic] [--repeat 2]
 
+``--parts``: also the time per update inside the selection (``supported_cover``, ``thin``,
+``select_n``) and inside the random perturbations (``randcf.perturb``: the exploration and the
+companion slot), both part of ``rest`` (the critic column holds the companion's share as well).
+
 ``--ab-critic``: the critic's share with HEAD's network step (``latent_offsets``, the network on
 every parent) against the current one (``CriticNet.infer``), in one process, update by update in
 turn with two TRACE instances on the same inputs (their outputs are the same bit for bit, so
@@ -61,6 +65,7 @@ def main() -> None:
     )
     ap.add_argument("--repeat", type=int, default=2, help="episodes per task (first warms caches)")
     ap.add_argument("--ab-critic", action="store_true", help="old vs new critic path, interleaved")
+    ap.add_argument("--parts", action="store_true", help="also selection and perturbation time")
     a = ap.parse_args()
     if a.ab_critic:
         ab_critic(a)
@@ -87,18 +92,20 @@ def main() -> None:
         critic = tk.load_critic()
     critic = _TimedCritic(critic, "counterfactuals") if critic is not None else None
     name = "trace-nocritic" if a.no_critic else "trace"
+    parts = _time_parts() if a.parts else None
     print(f"method {name}, proposer offline, seed {a.seed}; own = wall - generator latency [ms]")
     print("critic / world: time inside the critic / the world model; rest: tree, memory, selection")
     print(
         f"{'task':6s} {'mean':>8s} {'max':>8s} {'critic':>8s} {'world':>8s} {'rest':>8s} "
         f"{'gen latency':>12s} {'generated':>10s}"
+        + (f" {'select':>8s} {'perturb':>8s}" if parts else "")
     )
     worst = 0.0
     for task in a.tasks.split(","):
         sc = tk.make_scenario(task)
         ep = tk.make_episode(sc, a.seed)
         world = _TimedWorld(tk.world_model(sc), "check")
-        own, lat, gen, crit_s, world_s = [], [], [], [], []
+        own, lat, gen, crit_s, world_s, part_s = [], [], [], [], [], []
         for rep in range(a.repeat):
             strat = make_strategy(
                 name, world=world, critic=critic, proposer=tk.make_proposer("offline", None, a.seed)
@@ -106,6 +113,7 @@ def main() -> None:
             for ctx in episode_contexts(sc, ep, stable_seed(task, name, a.seed)):
                 c0 = critic.s if critic is not None else 0.0
                 w0 = world.s
+                p0 = dict(parts) if parts else {}
                 r = strat.update(ctx)
                 if rep == a.repeat - 1 or a.repeat == 1:  # the first episode warms JIT caches
                     own.append(r.own_s)
@@ -113,13 +121,46 @@ def main() -> None:
                     gen.append(r.generated)
                     crit_s.append((critic.s if critic is not None else 0.0) - c0)
                     world_s.append(world.s - w0)
+                    if parts:
+                        part_s.append({k: parts[k] - p0[k] for k in parts})
         worst = max(worst, max(own))
         mc, mw, mo = (1e3 * statistics.mean(v) for v in (crit_s, world_s, own))
         print(
             f"{task:6s} {mo:8.1f} {1e3 * max(own):8.1f} {mc:8.1f} {mw:8.1f} {mo - mc - mw:8.1f} "
             f"{1e3 * statistics.mean(lat):12.1f} {statistics.mean(gen):10.0f}"
+            + (
+                "".join(f" {1e3 * statistics.mean(p[k] for p in part_s):8.1f}" for k in parts)
+                if parts
+                else ""
+            )
         )
     print(f"worst update: {1e3 * worst:.1f} ms (target < 100 ms) at {time.strftime('%H:%M:%S')}")
+
+
+def _time_parts() -> dict[str, float]:
+    """Wraps TRACE's selection calls and ``randcf.perturb`` where they are looked up; returns the
+    running totals [s] (``select``, ``perturb``), updated in place."""
+    import trace_forecast.critic.randcf as randcf
+    import trace_forecast.reasoning.base as base
+    import trace_forecast.reasoning.trace as trace
+
+    tot = {"select": 0.0, "perturb": 0.0}
+
+    def timed(f, key):
+        def g(*args, **kw):
+            t = time.perf_counter()
+            try:
+                return f(*args, **kw)
+            finally:
+                tot[key] += time.perf_counter() - t
+
+        return g
+
+    trace.supported_cover = timed(trace.supported_cover, "select")
+    trace.thin = timed(trace.thin, "select")
+    base.select_n = timed(base.select_n, "select")
+    randcf.perturb = timed(randcf.perturb, "perturb")  # both callers look it up at call time
+    return tot
 
 
 def ab_critic(a) -> None:

@@ -496,7 +496,7 @@ class ProtocolCritic:
         )
 
 
-TREE = {"explore": 0, "root_full": False, "companion": None}
+TREE = {"explore": 0, "retime": 0, "root_full": False, "companion": None}
 
 
 # --- the plan at its edges ------------------------------------------------------------------------
@@ -568,7 +568,9 @@ def test_trace_root_call_asks_root_k_whole_horizon_answers():
 
     for root_k, want in ((3, 3), (None, min(64, max_k_under_cap(sc.n_steps + 1)))):
         prop = Answers(curve(0.0))
-        t = make_strategy("trace-nocritic", world=wm, proposer=prop, explore=0, root_k=root_k)
+        t = make_strategy(
+            "trace-nocritic", world=wm, proposer=prop, explore=0, retime=0, root_k=root_k
+        )
         t.update(_ctx(sc))
         first, *rest = prop.requests
         assert (first.k, first.horizon_steps) == (want, sc.n_steps)
@@ -586,13 +588,20 @@ def test_trace_root_answers_are_kept_whole_counted_and_lead_the_output():
     # (within 1 cm); the output opens with that best-supported one (lead: 1 of N = 8).
     sc, wm = _scene(N_OUT, 1)
     makers = [curve(-0.05), curve(0.05), curve(0.0), curve(1e-6), curve(2e-6), speeding(0.0)]
-    t = make_strategy("trace-nocritic", world=wm, proposer=Answers(*makers), explore=0, lead_max=0)
+    t = make_strategy(
+        "trace-nocritic", world=wm, proposer=Answers(*makers), explore=0, retime=0, lead_max=0
+    )
     r = t.update(_ctx(sc))
     assert r.calls == 1 and r.extra["root_full"] == 6
     assert (r.generated, r.rejected) == (12, 2)  # whole answers, then their first segments
     assert r.feasible.tolist() == [True] * 5  # the whole answers F accepts, nothing else
     lead = make_strategy(
-        "trace-nocritic", world=wm, proposer=Answers(*makers), explore=0, lead_max=1 / N_OUT
+        "trace-nocritic",
+        world=wm,
+        proposer=Answers(*makers),
+        explore=0,
+        retime=0,
+        lead_max=1 / N_OUT,
     ).update(_ctx(sc))
     assert lead.extra["lead"] == 1
     want = _path(_ctx(sc).estimate.state, np.zeros(sc.n_steps), sc)
@@ -800,6 +809,7 @@ def _explore_one(explore, sigma=(0.03, 1.0), makers=None, seed=0):
         root_full=False,
         explore=explore,
         explore_sigma=sigma,
+        retime=0,
     )
     ctx = _ctx(sc, seed=seed)
     return sc, wm, ctx, t.update(ctx)
@@ -1037,9 +1047,9 @@ def test_trace_on_a_two_step_horizon_cuts_the_roots_answers_to_one_step():
     sc = make(spec)
     wm = WorldModel(sc)
     prop = Answers(curve(0.0), curve(0.05))
-    r = make_strategy("trace-nocritic", world=wm, proposer=prop, explore=0, depth=2).update(
-        _ctx(sc)
-    )
+    r = make_strategy(
+        "trace-nocritic", world=wm, proposer=prop, explore=0, retime=0, depth=2
+    ).update(_ctx(sc))
     assert sc.n_steps == 2 and r.calls == 3 and r.extra["root_full"] == 2
     assert r.hypotheses.shape[1:] == (3, 4) and r.feasible.all()
     assert [(q.round_index, q.horizon_steps) for q in prop.requests] == [(0, 2), (1, 1), (1, 1)]
@@ -1137,7 +1147,7 @@ def test_other_strategies_ask_without_previous_or_final_set():
 # --- TRACE's lead fan ----------------------------------------------------------------------------
 def _fanned(sc, wm, **kw):
     prop = Answers(curve(0.0), curve(0.004), curve(-0.004))
-    t = make_strategy("trace-nocritic", world=wm, proposer=prop, explore=0, **kw)
+    t = make_strategy("trace-nocritic", world=wm, proposer=prop, explore=0, retime=0, **kw)
     return t, t.update(_ctx(sc))
 
 
@@ -1199,7 +1209,7 @@ def test_trace_lead_opens_with_the_fanned_forecast_then_its_fan_then_the_rest():
     # (4 and 6 m/s) follows the lead's first member; the rest of the lead (towards the sharp arc) after.
     sc, wm = _scene(N_OUT, 5)
     prop = Answers(curve(0.0), curve(0.004), curve(-0.004), curve(0.03))
-    kw = {"explore": 0, "lead_fan": (1, 3), "lead_fan_top": 1}
+    kw = {"explore": 0, "retime": 0, "lead_fan": (1, 3), "lead_fan_top": 1}
     r = make_strategy("trace-nocritic", world=wm, proposer=prop, **kw).update(_ctx(sc))
     assert r.extra["lead"] == 4 and r.extra["lead_fan_checked"] == 2
     h = r.hypotheses

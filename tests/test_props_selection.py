@@ -88,3 +88,31 @@ def test_select_n_feasible_first_and_as_many_as_fit(tr, n, data):
         np.testing.assert_array_equal(
             idx[f.sum() :], ii[farthest_point(tr[ii], min(rest, len(ii)))]
         )
+
+
+@FAST
+@given(sets(max_m=20), st.data())
+def test_cover_kernels_are_numpys_definition(tr, data):
+    # The early-exit kernels of supported_cover / thin against the numpy matrix and walk, with
+    # radii exactly at the members' distances (lattice positions: many exact ties) or an ulp off.
+    from trace_forecast.reasoning.selection import _near, _near_reference, supported_cover, thin
+
+    d = max_waypoint_distance(tr, tr)
+    pool = sorted(set(d.ravel().tolist())) or [1.0]
+    r = data.draw(st.sampled_from(pool))
+    r = float(np.nextafter(r, data.draw(st.sampled_from([-np.inf, 0.0, np.inf]))) if r else r)
+    np.testing.assert_array_equal(_near(tr, r), _near_reference(tr, r))
+    n_max = data.draw(st.integers(0, 25))
+    near = d <= r
+    for order, got in (
+        (np.lexsort((np.arange(len(tr)), -near.sum(axis=1))), supported_cover(tr, r, n_max)),
+        (np.arange(len(tr)), thin(tr, r, n_max)),
+    ):
+        covered, want = np.zeros(len(tr), bool), []
+        for i in order:
+            if len(want) >= n_max:
+                break
+            if not covered[i]:
+                want.append(int(i))
+                covered |= near[i]
+        assert got.tolist() == want

@@ -129,17 +129,21 @@ def test_tree_counts_are_the_strategys_own(recorded):
         gen = sum(lv["proposals"] + lv["counterfactuals"] for lv in h["tree"])
         assert [lv["level"] for lv in h["tree"]] == [1, 2, 3]
         # Beyond the tree's batches, F checked the root's answers' first segments again, the
-        # lead's fan and the exploration samples: TRACE says how many, and they close the count.
+        # lead's fan, the exploration samples and the re-timings: TRACE says how many, and they
+        # close the count.
         ex = h["extra"]
         assert ex["root_full"] == h["tree"][0]["proposals"] == calls[0] * root_k
         assert ex["explore_checked"] == trace.explore
         fan = ex["lead_fan_checked"]
         assert 0 < fan <= trace.lead_fan_top * (7 * 7 - 1)  # the default 7 x 7 fan, centre left out
-        assert gen + ex["root_full"] + fan + ex["explore_checked"] == u["generated"]
+        assert ex["retime_checked"] == trace.retime
+        checked = ex["root_full"] + fan + ex["explore_checked"] + ex["retime_checked"]
+        assert gen + checked == u["generated"]
         # Rejected: the tree's, the exploration's, and at most every root answer's prefix and
         # every fan member again.
         kept = sum(lv["proposals_kept"] + lv["counterfactuals_kept"] for lv in h["tree"])
         low = gen - kept + ex["explore_checked"] - ex["explored"]
+        low += ex["retime_checked"] - ex["retimed"]
         assert low <= u["rejected"] <= low + ex["root_full"] + fan
         assert all(lv["counterfactuals"] > 0 for lv in h["tree"])  # TRACE runs its critic
         # Level l holds the generator's calls_l × k children, the critic K per child.

@@ -1,13 +1,15 @@
 """Tests of the speed-only layouts of issue 10's world model:
-the lane-row table (compile.py ``_lane_rows``) and the halved map cell (``_REFINE_GROUPS``) leave
-every verdict, first step and fast-path reason bit as the plain lists / the coarse grid give."""
+the lane-row table (compile.py ``_lane_rows``, with its sub-cells of the partly covered lane
+cells and its rows of three directed segments) and the halved map cell (``_REFINE_GROUPS``)
+leave every verdict, first step and fast-path reason bit as the plain lists / the coarse grid
+give."""
 
 import numpy as np
 import pytest
 
 from trace_forecast.scenario.registry import make_scenario
 from trace_forecast.world import kernels as K
-from trace_forecast.world.compile import compile_map
+from trace_forecast.world.compile import LANE_SUB, compile_map
 from trace_forecast.world.model import WorldConfig, WorldModel
 
 
@@ -48,7 +50,8 @@ def _run(wm, traj, fast, lane_row):
 def test_lane_rows_give_the_list_verdicts(sid):
     wm = WorldModel(make_scenario(sid))
     ln = wm._lanes
-    assert (ln.row_table[ln.cell_row_id, 0] != 0).mean() > 0.5  # the rows are in use
+    ids = ln.cell_row_id[: ln.nx * ln.ny]  # (a negative id: the cell's sub-cells decide)
+    assert (ln.row_table[ids[ids >= 0], 0] != 0).mean() > 0.5  # the rows are in use
     traj = _batch(wm.scenario)
     for fast in (False, True):
         b0, f0 = _run(wm, traj, fast, None)
@@ -76,3 +79,47 @@ def test_halved_cells_nest_in_the_coarse_grid(sid):
         b0, f0, _ = wm_c._run(traj, 0.0, None, fast)
         b1, f1, _ = wm_f._run(traj, 0.0, None, fast)
         assert (b0 == b1).all() and (f0 == f1).all()
+
+
+def _still(xy, heading):
+    """One 2-waypoint trajectory per point, standing at it with the heading (speed 0): its
+    wrong-way bit (T4 / T5 allow no contraflow time) is the lanes' verdict at that point."""
+    t = np.zeros((len(xy), 2, 4))
+    t[:, :, :2] = xy[:, None]
+    t[:, :, 2] = heading[:, None]
+    return t
+
+
+@pytest.mark.parametrize("sid", ["T4", "T5"])
+def test_lane_subcells_and_three_segment_rows_give_the_list_verdicts(sid):
+    """Points in the partly covered lane cells (their sub-cells' rows, some points on sub-cell
+    borders) and in the cells of three directed segments (T5's slip lane over the road) with
+    random headings: the wrong-way verdict of each is the lists' one."""
+    wm = WorldModel(make_scenario(sid))
+    ln = wm._lanes
+    n_cells = ln.nx * ln.ny
+    ids = ln.cell_row_id
+    split = np.flatnonzero(ids[:n_cells] < 0)
+    assert len(split) > 100
+    sub = ids[n_cells:]
+    assert (ln.row_table[sub, 0] != 0).mean() > 0.5  # most sub-cells have a row
+    own = np.maximum(ids[:n_cells], 0)
+    three = np.flatnonzero((ids[:n_cells] >= 0) & (ln.row_table[own, 2] == 3))
+    if sid == "T5":
+        assert len(three) > 10
+    rng = np.random.default_rng(2)
+    cells = np.r_[rng.choice(split, 6000), rng.choice(three, 3000) if len(three) else []]
+    cells = cells.astype(np.int64)
+    corner = ln.box[:2] + np.c_[cells % ln.nx, cells // ln.nx] * ln.cell_m
+    u = rng.uniform(0.0, 1.0, (len(cells), 2))
+    on = rng.uniform(size=len(cells)) < 0.3  # on a sub-cell border (x or y)
+    u[on, 0] = rng.integers(0, LANE_SUB + 1, on.sum()) / LANE_SUB
+    xy = corner + u * ln.cell_m
+    traj = _still(xy, rng.uniform(-np.pi, np.pi, len(cells)))
+    b0, f0 = _run(wm, traj, False, None)
+    b1, f1 = _run(wm, traj, False, (ln.cell_row_id, ln.row_table))
+    assert (b0 == b1).all() and (f0 == f1).all()
+    wrong = (b0 >> K.CODES.index("road.wrong_way")) & 1
+    assert 0.2 < wrong.mean() < 0.8  # both verdicts are well represented
+    if len(three):
+        assert 0.1 < wrong[-3000:].mean() < 0.9

@@ -21,8 +21,9 @@ import zlib
 from typing import Any
 
 import numpy as np
+from numba import njit
 
-from .torch_kin import control_bounds, from_latent, parent_controls, to_latent
+from .torch_kin import _SQUASH_MAX, control_bounds, from_latent, parent_controls
 
 # Latent σ per task family, from ``python benchmarks/calibrate_randcf.py`` (docs/critic.md): the
 # shipped critic's mean |δ| on the val split matched by bisection.
@@ -55,13 +56,67 @@ def perturb(
 
     B, T, _ = parents.shape
     centre, half = control_bounds(sc.limits)
-    z = to_latent(parent_controls(parents, sc.dt_s), centre, half)  # (B, T-1, 2)
+    z = _to_latent(parent_controls(parents, sc.dt_s), centre, half)  # (B, T-1, 2)
     t = (np.arange(T - 1) + 0.5) / (T - 1)
-    seg = (t[None, :, None] > cuts[:, None, :]).sum(-1)  # (B·n, T-1) in 0..2
-    off = np.take_along_axis(sigma * normals, seg[..., None].repeat(2, -1), axis=1)
-    u = from_latent(np.repeat(z, n, axis=0) + off, centre, half)
+    scaled = sigma * normals
+    if _fused_ok(z, n, scaled, cuts):
+        # One pass instead of numpy's five (segment index, gather, repeat, add): the same
+        # float64 sum z + σ·normal for every entry, so the same latents bit for bit.
+        zo = _held_latents(z, int(n), scaled, np.ascontiguousarray(cuts), t)
+        # from_latent's centre + half · tanh(z), in place: the same three IEEE operations.
+        u = np.tanh(zo, out=zo)
+        u *= half
+        u += centre
+    else:  # shapes the kernel does not take: numpy's own broadcasting (and its errors)
+        seg = (t[None, :, None] > cuts[:, None, :]).sum(-1)  # (B·n, T-1) in 0..2
+        off = np.take_along_axis(scaled, seg[..., None].repeat(2, -1), axis=1)
+        u = from_latent(np.repeat(z, n, axis=0) + off, centre, half)
     out = rollout_compiled(np.repeat(parents[:, 0], n, axis=0), u, sc.dt_s, sc.limits)
     return out.reshape(B, n, T, 4)
+
+
+def _to_latent(u: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """:func:`~.torch_kin.to_latent` with its temporaries reused (the same operations in the same
+    order, so the same values; ``tests/test_trace_selection.py`` compares the two)."""
+    d = u - centre
+    d /= half
+    np.clip(d, -_SQUASH_MAX, _SQUASH_MAX, out=d)
+    return np.arctanh(d, out=d)
+
+
+def _fused_ok(z: np.ndarray, n: int, scaled: Any, cuts: Any) -> bool:
+    """Whether :func:`_held_latents` takes these: float64 ``z (B, T-1, 2)``, ``scaled (B·n, k+1,
+    2)`` and ``cuts (B·n, k)`` (other shapes or dtypes keep numpy's path, its promotions and
+    its errors)."""
+    if not (isinstance(scaled, np.ndarray) and isinstance(cuts, np.ndarray)):
+        return False
+    if z.dtype != np.float64 or scaled.dtype != np.float64 or cuts.dtype != np.float64:
+        return False
+    if z.ndim != 3 or z.shape[2] != 2 or scaled.ndim != 3 or cuts.ndim != 2:
+        return False
+    rows = z.shape[0] * int(n)
+    return int(n) >= 1 and scaled.shape == (rows, cuts.shape[1] + 1, 2) and cuts.shape[0] == rows
+
+
+@njit(cache=True, nogil=True)
+def _held_latents(
+    z: np.ndarray, n: int, scaled: np.ndarray, cuts: np.ndarray, t: np.ndarray
+) -> np.ndarray:
+    """``z (B, T-1, 2)`` repeated ``n`` times plus ``scaled (B·n, k+1, 2)`` held over the segments
+    cut at ``cuts (B·n, k)``: row ``r``, step ``s`` adds ``scaled[r, #{cuts[r] < t[s]}]``."""
+    B, S, C = z.shape
+    K = cuts.shape[1]
+    out = np.empty((B * n, S, C))
+    for r in range(B * n):
+        b = r // n
+        for s in range(S):
+            g = 0
+            for q in range(K):
+                if t[s] > cuts[r, q]:
+                    g += 1
+            for c in range(C):
+                out[r, s, c] = z[b, s, c] + scaled[r, g, c]
+    return out
 
 
 def draw(rng: np.random.Generator, m: int) -> tuple[np.ndarray, np.ndarray]:

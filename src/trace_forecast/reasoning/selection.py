@@ -28,7 +28,15 @@ def farthest_point(
     Without it the first pick is ``first`` (and ``n >= M`` returns ``arange(M)``). Vectorised over
     the candidates; the Python loop runs over the picks only.
     """
-    m = len(traj)
+    return _farthest_point(traj, None, n, first, start)
+
+
+def _farthest_point(
+    traj: np.ndarray, rows: np.ndarray | None, n: int, first: int, start: np.ndarray | None
+) -> np.ndarray:
+    """:func:`farthest_point` of ``traj[rows]`` (``rows`` None: all of ``traj``); the kernel's
+    path gathers only the x and y it reads instead of copying the members whole."""
+    m = len(traj) if rows is None else len(rows)
     if start is None or len(start) == 0:
         if n >= m:
             return np.arange(m)
@@ -38,14 +46,28 @@ def farthest_point(
     start = np.asarray(start, int)[: max(n, 0)]
     if n <= len(start):
         return start
+    a = np.asarray(traj)
+    sel = slice(None) if rows is None else rows
+    big = m * n >= 20_000  # large selections (TRACE's output): always the fused loop
+    valid = len(start) <= m and bool(((start >= 0) & (start < m)).all())  # else numpy's errors
+    if big and not valid:  # the fused loop reads without bounds checks
+        raise IndexError(
+            f"farthest_point: start indices must lie in [0, {m}) and be at most {m}; "
+            f"got {len(start)} from {int(start.min())} to {int(start.max())}"
+        )
+    if big or (a.ndim == 3 and a.shape[1] > 0 and valid):
+        # The fused loop (_fps_kernel) picks as numpy's loop below does wherever every
+        # coordinate is finite (numpy's maximum propagates a NaN, the loop skips it): smaller
+        # selections take it there, and numpy's loop (its NaN rule, its errors) elsewhere.
+        xm = np.ascontiguousarray(a[sel, :, 0], dtype=float)  # (M, T)
+        ym = np.ascontiguousarray(a[sel, :, 1], dtype=float)
+        if big or (np.isfinite(xm).all() and np.isfinite(ym).all()):
+            from ._fps_kernel import fps_picks
+
+            return fps_picks(xm, ym, start.astype(np.int64), int(n)).astype(int)
     # x and y as (T, M) arrays: the max over time is then an elementwise maximum across rows of
     # M values (vectorised over the candidates), several times faster than reducing short rows.
-    tr = np.asarray(traj, float)
-    if m * n >= 20_000:  # large selections (TRACE's): the fused loop, the same picks
-        from ._fps_kernel import fps_picks
-
-        xm, ym = np.ascontiguousarray(tr[..., 0]), np.ascontiguousarray(tr[..., 1])  # (M, T)
-        return fps_picks(xm, ym, start.astype(np.int64), int(n)).astype(int)
+    tr = np.asarray(a[sel], float)
     x, y = np.ascontiguousarray(tr[..., 0].T), np.ascontiguousarray(tr[..., 1].T)
 
     def sq_to(j: int) -> np.ndarray:
@@ -89,9 +111,13 @@ def select_n(
         pos[fi] = np.arange(len(fi))
         lp = pos[np.asarray(lead, int)]
         start = lp[lp >= 0]
-    take_f = fi[farthest_point(cands[fi], min(n, len(fi)), start=start)] if len(fi) else fi
+    take_f = fi[_farthest_point(cands, fi, min(n, len(fi)), 0, start)] if len(fi) else fi
     rest = n - len(take_f)
-    take_i = ii[farthest_point(cands[ii], min(rest, len(ii)))] if rest > 0 and len(ii) else ii[:0]
+    take_i = (
+        ii[_farthest_point(cands, ii, min(rest, len(ii)), 0, None)]
+        if rest > 0 and len(ii)
+        else ii[:0]
+    )
     return np.concatenate([take_f, take_i]).astype(int)
 
 
@@ -107,7 +133,7 @@ def supported_cover(traj: np.ndarray, radius_m: float, n_max: int) -> np.ndarray
     m = len(traj)
     if m == 0 or n_max <= 0:
         return np.zeros(0, int)
-    near = max_waypoint_distance(traj, traj) <= radius_m
+    near = _near(traj, radius_m)
     support = near.sum(axis=1)
     order = np.lexsort((np.arange(m), -support))  # most supported first, then candidate order
     return _take_apart(near, order, n_max)
@@ -120,7 +146,38 @@ def thin(traj: np.ndarray, radius_m: float, n_max: int) -> np.ndarray:
     m = len(traj)
     if m == 0 or n_max <= 0:
         return np.zeros(0, int)
-    return _take_apart(max_waypoint_distance(traj, traj) <= radius_m, np.arange(m), n_max)
+    xy = _xy(traj)
+    if xy is None:
+        return _take_apart(_near_reference(traj, radius_m), np.arange(m), n_max)
+    from ._cover_kernel import sq_cap, take_apart
+
+    # The walk tests each member against the taken ones only (at most n_max), pair by pair.
+    return take_apart(*xy, np.arange(m, dtype=np.int64), sq_cap(radius_m), int(n_max)).astype(int)
+
+
+def _xy(traj: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``traj (M, T, >=2)`` → contiguous float64 ``x, y (M, T)`` for the kernels; None where
+    there is no waypoint (``T = 0``: the reference raises numpy's error for that)."""
+    tr = np.asarray(traj, float)
+    if tr.ndim != 3 or tr.shape[1] == 0:
+        return None
+    return np.ascontiguousarray(tr[..., 0]), np.ascontiguousarray(tr[..., 1])
+
+
+def _near_reference(traj: np.ndarray, radius_m: float) -> np.ndarray:
+    """``(M, M)`` bool: ``max_waypoint_distance <= radius_m`` per pair (numpy: the definition)."""
+    return max_waypoint_distance(traj, traj) <= radius_m
+
+
+def _near(traj: np.ndarray, radius_m: float) -> np.ndarray:
+    """:func:`_near_reference`, bit for bit, by the early-exit kernel (``_cover_kernel``): no
+    ``(M, M, T)`` arrays."""
+    xy = _xy(traj)
+    if xy is None:
+        return _near_reference(traj, radius_m)
+    from ._cover_kernel import near_matrix, sq_cap
+
+    return near_matrix(*xy, sq_cap(radius_m))
 
 
 def _take_apart(near: np.ndarray, order: np.ndarray, n_max: int) -> np.ndarray:

@@ -62,6 +62,10 @@ class TRACE(ToT):
             ~ N(0, σ²) over three segments, :func:`~trace_forecast.critic.randcf.perturb`, σ
             log-uniform over ``explore_sigma``: from a nudge to the whole control space), filtered
             by F; 0: none. Not part of the critic slot: ``trace-randcf`` has them too.
+        retime: re-timings of feasible candidates: the same path driven with another speed
+            profile (:func:`~._retime.retime`; three pieces of acceleration uniform over ± the
+            target's ``max_accel_mps2``), from the ``retime_bases`` most distinct candidates
+            (farthest-point), filtered by F; 0: none. Not part of the critic slot either.
         lead_fan: ``(headings, speeds)``: the ``lead_fan_top`` best-supported proposals are also
             re-rooted at a grid of start states over ± 2 σ of the estimate's heading and speed
             (:func:`~._model_based.start_fan`, the spread the model-based baselines use), the
@@ -95,6 +99,8 @@ class TRACE(ToT):
         explore_sigma: tuple[float, float] = (0.03, 1.0),
         lead_fan: tuple[int, int] = (7, 7),
         lead_fan_top: int = 2,
+        retime: int = 2048,
+        retime_bases: int = 128,
         companion: Any | None = None,
         name: str | None = None,
     ) -> None:
@@ -117,6 +123,7 @@ class TRACE(ToT):
         self.explore_sigma = (float(explore_sigma[0]), float(explore_sigma[1]))
         self.lead_fan = (int(lead_fan[0]), int(lead_fan[1]))
         self.lead_fan_top = int(lead_fan_top)
+        self.retime, self.retime_bases = int(retime), int(retime_bases)
         self.reset()
 
     def reset(self) -> None:
@@ -157,21 +164,45 @@ class TRACE(ToT):
         return children[:, : end + 1]
 
     def _explore(self, ctx: UpdateContext, base: np.ndarray) -> np.ndarray:
-        """``explore`` samples around ``base (B, T, 4)`` (F-feasible), the feasible ones returned."""
+        """``explore`` samples around ``base (B, T, 4)`` (F-feasible), then ``retime`` re-timings of
+        its most distinct members; the feasible ones returned."""
         from ..critic.randcf import draw, perturb
 
-        if self.explore <= 0 or len(base) == 0:
+        if len(base) == 0:
             return base[:0]
-        rng = np.random.default_rng([int(ctx.seed), int(ctx.update_index), 7])
-        pick = rng.integers(0, len(base), self.explore)
-        normals, cuts = draw(rng, self.explore)
-        lo, hi = np.log(self.explore_sigma[0]), np.log(self.explore_sigma[1])
-        normals *= np.exp(rng.uniform(lo, hi, self.explore))[:, None, None]  # σ per sample
-        out = perturb(ctx.scenario, base[pick], 1, 1.0, normals, cuts)[:, 0]
+        out = base[:0]
+        if self.explore > 0:
+            rng = np.random.default_rng([int(ctx.seed), int(ctx.update_index), 7])
+            pick = rng.integers(0, len(base), self.explore)
+            normals, cuts = draw(rng, self.explore)
+            lo, hi = np.log(self.explore_sigma[0]), np.log(self.explore_sigma[1])
+            normals *= np.exp(rng.uniform(lo, hi, self.explore))[:, None, None]  # σ per sample
+            out = perturb(ctx.scenario, base[pick], 1, 1.0, normals, cuts)[:, 0]
+            f = self.check(out, ctx.t0_s).feasible
+            self.count_generated(f)
+            self._acc["extra"]["explore_checked"] = len(out)
+            self._acc["extra"]["explored"] = int(f.sum())
+            out = out[f]
+        return np.concatenate([out, self._retimed(ctx, base)])
+
+    def _retimed(self, ctx: UpdateContext, base: np.ndarray) -> np.ndarray:
+        """``retime`` re-timings (:mod:`._retime`) of the ``retime_bases`` most distinct members of
+        ``base (B, T, 4)`` (farthest-point: the candidates crowd where the tree braked, and
+        drawing bases uniformly would re-time stops), the F-feasible ones returned."""
+        if self.retime <= 0 or len(base) == 0:
+            return base[:0]
+        from ._retime import retime, speed_profiles
+
+        sc = ctx.scenario
+        rng = np.random.default_rng([int(ctx.seed), int(ctx.update_index), 11])
+        bases = base[farthest_point(base, self.retime_bases)]
+        pick = rng.integers(0, len(bases), self.retime)
+        acc = speed_profiles(rng, self.retime, sc.n_steps, sc.limits.max_accel_mps2)
+        out = retime(bases, acc, sc.dt_s, sc.limits, pick)
         f = self.check(out, ctx.t0_s).feasible
         self.count_generated(f)
-        self._acc["extra"]["explore_checked"] = len(out)
-        self._acc["extra"]["explored"] = int(f.sum())
+        self._acc["extra"]["retime_checked"] = len(out)
+        self._acc["extra"]["retimed"] = int(f.sum())
         return out[f]
 
     def _forecast(self, ctx: UpdateContext) -> tuple[np.ndarray, np.ndarray]:

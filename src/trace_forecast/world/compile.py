@@ -21,7 +21,8 @@ about 10-250 ms per map.
 Lanes become segment arrays with their own grid (a segment is listed in the cells its half-width
 capsule can reach), used for the point-in-lane tests of the road and channel rules; per cell, a
 row in a small table of distinct rows says what the lanes decide wherever that is the same for
-every point of the cell (``_lane_rows``).
+every point of the cell (``_lane_rows``), and per sub-cell of the cells a lane region covers only
+partly.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from numba import njit
 from shapely.geometry import MultiPolygon, Polygon
 
 from ..scenario.scenario import Lane, Scenario
+from .kernels import LANE_SUB  # the lane cells' sub-cells per side (defined with the kernel)
 
 # Layer indices; the kernels set map.* reason bits from them.
 LAYER_OFFROAD, LAYER_COLLISION, LAYER_RESTRICTED = 0, 1, 2
@@ -104,8 +106,10 @@ class LaneArrays:
     in_items: np.ndarray  # segments whose lane surely contains every point of a simple cell
     # What a cell's lanes decide (``_lane_rows``), as an index per cell into a table of the
     # distinct rows (a few dozen; the table stays in the L1 cache, the index is 4 bytes a cell).
-    cell_row_id: np.ndarray | None = None  # (nx*ny,) int32 into row_table
-    row_table: np.ndarray | None = None  # (R, 8)
+    # After the nx*ny cells' ids, those of the partly covered cells' sub-cells (``LANE_SUB`` ** 2
+    # per such cell, row-major); a negative id -i: the cell's sub-cell ids start at index i.
+    cell_row_id: np.ndarray | None = None  # (nx*ny + subcells,) int32 into row_table
+    row_table: np.ndarray | None = None  # (R, 10)
 
 
 def _polys(geom) -> list[Polygon]:
@@ -424,21 +428,53 @@ def compile_lanes(lanes: Sequence[Lane], grid: MapArrays) -> LaneArrays:
     items = np.concatenate(items_l) if items_l else np.zeros(0, dtype=np.int64)
     start, cell_items, _ = _csr(grid.nx * grid.ny, cells.astype(np.int64), items.astype(np.int64))
     flags_a = np.asarray(flags, dtype=np.int64)
-    simple, in_start, in_items, multi_start, multi_items = _lane_cells(
+    simple, in_start, in_items, multi_start, multi_items, partial = _lane_cells(
         grid, start, cell_items, seg_a, seg_b, seg_lane, flags_a, hw
     )
     lane_dir = np.asarray(direction, dtype=np.int64)
     lane_channel = np.asarray(channel, dtype=np.int64)
     lane_speed = np.asarray(speed, dtype=float)
-    # Simple cells and those only a lane's several segments make general: their containing
-    # segments (a cell is in at most one of the two lists).
     n_cells = grid.nx * grid.ny
+    # The cells a lane region covers only partly (kerb and lane borders: a sixth of T5's
+    # all-feasible waypoints), split into LANE_SUB x LANE_SUB sub-cells classified the same way
+    # from the cell's candidate segments: most sub-cells are wholly inside or outside each lane,
+    # and their rows spare the kernel the list loops there.
+    par = np.flatnonzero(partial)
+    kk = LANE_SUB * LANE_SUB
+    n_sub = len(par) * kk
+    cnt = np.repeat(np.diff(start)[par], kk)  # candidates of each sub-cell: its parent's
+    sub_of = np.repeat(np.arange(n_sub), cnt)  # per candidate item: its sub-cell
+    first_item = np.repeat(np.cumsum(cnt) - cnt, cnt)
+    parent = par[sub_of // kk]
+    sub_items = cell_items[start[parent] + np.arange(len(sub_of)) - first_item]
+    s = sub_of % kk
+    sub_m = grid.cell_m / LANE_SUB
+    sx0 = grid.box[0] + (parent % grid.nx * LANE_SUB + s % LANE_SUB) * sub_m
+    sy0 = grid.box[1] + (parent // grid.nx * LANE_SUB + s // LANE_SUB) * sub_m
+    s_simple, s_in_start, s_in_items, s_multi_start, s_multi_items, _ = _classify_cells(
+        n_sub, sub_of, sx0, sy0, sub_m, _lane_grid_slack(grid), sub_items, seg_a, seg_b, seg_lane,
+        flags_a, hw, 1e-6,
+    )  # fmt: skip
+    # Simple cells and those only a lane's several segments make general: their containing
+    # segments (a cell is in at most one of the two lists); the sub-cells after the cells.
+    n_all = n_cells + n_sub
     cells2 = np.r_[np.repeat(np.arange(n_cells), np.diff(in_start)),
-                   np.repeat(np.arange(n_cells), np.diff(multi_start))]  # fmt: skip
-    c_start, c_items, _ = _csr(n_cells, cells2.astype(np.int64), np.r_[in_items, multi_items])
-    multi = np.diff(multi_start) > 0
-    table, row_id = _lane_rows(simple, multi, c_start, c_items, seg_a, seg_b, seg_lane,
-                               lane_dir, lane_channel, lane_speed)  # fmt: skip
+                   np.repeat(np.arange(n_cells), np.diff(multi_start)),
+                   n_cells + np.repeat(np.arange(n_sub), np.diff(s_in_start)),
+                   n_cells + np.repeat(np.arange(n_sub), np.diff(s_multi_start))]  # fmt: skip
+    c_start, c_items, _ = _csr(
+        n_all, cells2.astype(np.int64), np.r_[in_items, multi_items, s_in_items, s_multi_items]
+    )
+    multi = np.r_[np.diff(multi_start) > 0, np.diff(s_multi_start) > 0]
+    table, row_id = _lane_rows(np.r_[simple, s_simple], multi, c_start, c_items, seg_a, seg_b,
+                               seg_lane, lane_dir, lane_channel, lane_speed)  # fmt: skip
+    # Keep the sub-cells of the cells where some sub-cell has a row (not where channel lanes or
+    # several directed segments leave every one to the lists); such a cell's id is -(the index
+    # of its first sub-cell's id in the same array).
+    blocks = row_id[n_cells:].reshape(len(par), kk)
+    useful = (table[blocks, 0] != 0.0).any(axis=1)
+    row_id = np.r_[row_id[:n_cells], blocks[useful].ravel()].astype(np.int32)
+    row_id[par[useful]] = -(n_cells + kk * np.arange(int(useful.sum()))).astype(np.int32)
     return LaneArrays(
         seg_a=seg_a,
         seg_b=seg_b,
@@ -469,16 +505,33 @@ def _lane_cells(grid, start, items, seg_a, seg_b, seg_lane, flags, hw, slack=1e-
     centre farther than the half diagonal plus ``slack`` outside), and no lane surely contains
     it through two segments (then the nearest one, found per point, gives the direction).
 
-    Returns ``cell_simple (nx*ny,)`` and the CSR lists of the segments that contain each simple
-    cell. Far above rounding, the slack makes the kernels' per-point test agree on these cells."""
+    Returns ``cell_simple (nx*ny,)``, the CSR lists of the segments that contain each simple
+    cell, the same for the cells general only because a lane contains them through several
+    segments, and ``partial (nx*ny,)`` bool: the cells some lane region partly covers. Far above
+    rounding, the slack makes the kernels' per-point test agree on these cells."""
     n_cells = grid.nx * grid.ny
     cell_of = np.repeat(np.arange(n_cells), np.diff(start))
     if len(items) == 0:
         z = np.zeros(n_cells + 1, dtype=np.int64)
-        return np.zeros(n_cells, dtype=np.int64), z, items, z, items
+        return np.zeros(n_cells, dtype=np.int64), z, items, z, items, np.zeros(n_cells, bool)
     c = grid.cell_m
     ix, iy = cell_of % grid.nx, cell_of // grid.nx
     x0, y0 = grid.box[0] + ix * c, grid.box[1] + iy * c
+    return _classify_cells(n_cells, cell_of, x0, y0, c, _lane_grid_slack(grid), items, seg_a,
+                           seg_b, seg_lane, flags, hw, slack)  # fmt: skip
+
+
+def _lane_grid_slack(grid) -> float:
+    """How far [m] the kernels' cell (or sub-cell) of a point may be off by rounding, far above
+    it: every cell is classified grown by this much."""
+    return 1e-9 * (1.0 + float(np.abs(grid.box).max()))
+
+
+def _classify_cells(n_cells, cell_of, x0, y0, c, g, items, seg_a, seg_b, seg_lane, flags, hw,
+                    slack):  # fmt: skip
+    """:func:`_lane_cells` for ``n_cells`` square cells of side ``c`` [m], given per candidate
+    item (segment ``items[i]`` of cell ``cell_of[i]``) its cell's lower left corner ``x0, y0``
+    [m]; ``g`` [m] grows every cell (a point's computed cell may be off by rounding)."""
     a, e = seg_a[items], seg_b[items] - seg_a[items]
     ee = (e * e).sum(axis=1)
     length = np.sqrt(ee)
@@ -492,7 +545,6 @@ def _lane_cells(grid, start, items, seg_a, seg_b, seg_lane, flags, hw, slack=1e-
         return t, dx * dx + dy * dy
 
     inside = np.ones(len(items), dtype=bool)
-    g = 1e-9 * (1.0 + np.abs(grid.box).max())  # the kernels' cell of a point may be off by rounding
     for cx in (x0 - g, x0 + c + g):
         for cy in (y0 - g, y0 + c + g):
             t, d2 = probe(cx, cy)
@@ -518,29 +570,31 @@ def _lane_cells(grid, start, items, seg_a, seg_b, seg_lane, flags, hw, slack=1e-
     # curve): the segments that contain all of them (for ``_lane_rows``).
     keep = inside & (general & ~partial)[cell_of]
     multi_start, multi_items, _ = _csr(n_cells, cell_of[keep].astype(np.int64), items[keep])
-    return simple.astype(np.int64), in_start, in_items, multi_start, multi_items
+    return simple.astype(np.int64), in_start, in_items, multi_start, multi_items, partial
 
 
 def _lane_rows(simple, multi, c_start, c_items, seg_a, seg_b, seg_lane, lane_dir, lane_channel,
                lane_speed) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Per lane cell, what its lanes decide for every point of the cell, so that the kernel reads
-    one row instead of the cell's list and each segment's properties: ``(table (R, 8), row_id
-    (nx*ny,) int32)``, the distinct rows ``kind, vlim, nd, d1x, d1y, d2x, d2y, pair`` and each
-    cell's index into them.
+    one row instead of the cell's list and each segment's properties: ``(table (R, 10), row_id
+    (n_cells,) int32)``, the distinct rows ``kind, vlim, nd, d1x, d1y, d2x, d2y, pair, d0x, d0y``
+    and each cell's index into them.
 
     ``c_start, c_items``: per cell, the segments that contain every point of it (the simple
     cells' lists, and those of the ``multi`` cells: general only because one lane contains them
     through several segments). ``kind`` 1: such a cell without channel segments and with at most
-    two directed segments; ``vlim`` the largest speed limit of its segments' lanes (-1 if none,
-    inf if one has none, as the kernel's list loop gives), ``nd`` the number of directed
-    segments and ``d1``, ``d2`` their vectors (``seg_b - seg_a``, as the kernel computes them)
-    times the lane's direction (+-1, so ``h . d`` is exactly the kernel's ``along * direction``;
-    ``d2 = d1`` if only one). ``pair`` 1: both are segments of one lane, whose direction at a
-    point is that of the nearer one; where ``h . d1`` and ``h . d2`` have the same sign either
-    gives the verdict, otherwise the kernel reads the lists. ``kind`` 0 (an all-zero row): any
-    other cell; the kernel reads its lists as before."""
+    two directed segments, or three of which two are one lane's; ``vlim`` the largest speed
+    limit of its segments' lanes (-1 if none, inf if one has none, as the kernel's list loop
+    gives), ``nd`` the number of directed segments and ``d1``, ``d2`` their vectors (``seg_b -
+    seg_a``, as the kernel computes them) times the lane's direction (+-1, so ``h . d`` is
+    exactly the kernel's ``along * direction``; ``d2 = d1`` if only one). ``pair`` 1: both are
+    segments of one lane, whose direction at a point is that of the nearer one; where ``h . d1``
+    and ``h . d2`` have the same sign either gives the verdict, otherwise the kernel reads the
+    lists. ``nd`` 3: ``d1``, ``d2`` are such a pair and ``d0`` the third, another lane's segment
+    (a heading that agrees with it agrees with a lane whichever of the pair is nearer).
+    ``kind`` 0 (an all-zero row): any other cell; the kernel reads its lists as before."""
     n_cells = len(simple)
-    row = np.zeros((n_cells, 8))
+    row = np.zeros((n_cells, 10))
     cell_of = np.repeat(np.arange(n_cells), np.diff(c_start))
     lane = seg_lane[c_items]
     dirl = lane_dir[lane]
@@ -551,31 +605,46 @@ def _lane_rows(simple, multi, c_start, c_items, seg_a, seg_b, seg_lane, lane_dir
     np.add.at(nd, cell_of, directed.astype(np.int64))
     vlim = np.full(n_cells, -1.0)
     np.maximum.at(vlim, cell_of, lane_speed[lane])
-    fast = ((simple != 0) | multi) & (chan == 0) & (nd <= 2)
+    usable = ((simple != 0) | multi) & (chan == 0)
     d = (seg_b[c_items] - seg_a[c_items]) * dirl[:, None].astype(float)
     di = np.flatnonzero(directed)  # list order within each cell (CSR)
     dc = cell_of[di]
-    first = np.r_[True, dc[1:] != dc[:-1]][: len(di)]
-    second = np.r_[False, dc[1:] == dc[:-1]][: len(di)]
+    rank = np.arange(len(di)) - np.searchsorted(dc, dc)  # index among its cell's directed ones
+    s = np.full((n_cells, 3), -1, dtype=np.int64)  # a cell's first three directed items
+    s[dc[rank < 3], rank[rank < 3]] = di[rank < 3]
+    # Three directed segments: usable where exactly two are one lane's (the pair: d1, d2).
+    three = usable & (nd == 3)
+    c3 = np.flatnonzero(three)
+    l3 = lane[s[c3]]  # (n3, 3)
+    p01, p02, p12 = l3[:, 0] == l3[:, 1], l3[:, 0] == l3[:, 2], l3[:, 1] == l3[:, 2]
+    ok3 = (p01 ^ p02 ^ p12) & ~(p01 & p02)  # exactly one equal pair
+    single = np.where(p12, 0, np.where(p02, 1, 2))
+    order = np.where(single[:, None] == 0, [1, 2, 0], np.where(single[:, None] == 1, [0, 2, 1],
+                                                                [0, 1, 2]))  # fmt: skip
+    s[c3] = np.take_along_axis(s[c3], order, axis=1)  # pair first, the single last
+    three[c3[~ok3]] = False
+    fast = usable & ((nd <= 2) | three)
+    has1, has2 = s[:, 0] >= 0, s[:, 1] >= 0
     row[:, 0], row[:, 1], row[:, 2] = 1.0, vlim, nd
-    row[dc[first], 3:5] = d[di[first]]
-    row[dc[first], 5:7] = d[di[first]]
-    row[dc[second], 5:7] = d[di[second]]  # nd <= 2 on fast cells: at most one second
+    row[has1, 3:5] = d[s[has1, 0]]
+    row[has1, 5:7] = d[s[has1, 0]]
+    row[has2, 5:7] = d[s[has2, 1]]
     # A pair: the second directed segment's lane is the first one's.
-    sec = di[second]
-    prev = di[np.flatnonzero(second) - 1]
-    row[dc[second], 7] = (lane[sec] == lane[prev]).astype(float)
+    row[has2, 7] = (lane[s[has2, 1]] == lane[s[has2, 0]]).astype(float)
+    row[:, 8:10] = np.nan  # no third: the kernel's h . d0 >= 0 is then false
+    row[three, 8:10] = d[s[three, 2]]
     row[~fast] = 0.0
-    # Distinct rows: a fast row is a function of its cell's first and second directed segments,
-    # its count of them and its vlim, so an integer key of those finds them (np.unique over
-    # whole rows costs about a second on a 250,000-cell grid).
+    # Distinct rows: a fast row is a function of its cell's directed segments (in the order
+    # above), its count of them and its vlim, so an integer key of those finds them (np.unique
+    # over whole rows costs about a second on a 250,000-cell grid).
     n_seg = len(seg_a) + 1
-    s1 = np.full(n_cells, -1, dtype=np.int64)
-    s2 = np.full(n_cells, -1, dtype=np.int64)
-    s1[dc[first]] = c_items[di[first]]
-    s2[dc[second]] = c_items[sec]
+    s[~three, 2] = -1
+    sid = np.where(s >= 0, c_items[np.maximum(s, 0)], -1) if len(c_items) else s
     _, v_rank = np.unique(vlim, return_inverse=True)
-    key = ((v_rank.reshape(-1) * n_seg + s1 + 1) * n_seg + s2 + 1) * 3 + np.minimum(nd, 2)
+    key = v_rank.reshape(-1).astype(np.int64)
+    for j in range(3):
+        key = key * n_seg + sid[:, j] + 1
+    key = key * 4 + np.minimum(nd, 3)
     key = np.where(fast, key + 1, 0)  # 0: every other cell, an all-zero row
     _, pick, row_id = np.unique(key, return_index=True, return_inverse=True)
     return np.ascontiguousarray(row[pick]), row_id.reshape(-1).astype(np.int32)

@@ -85,6 +85,13 @@ PARSE = _B["parse.invalid"]
 # Layout of the rule vector ``rp``.
 R_SEP_ON, R_SEP, R_R9_ON, R_R9_TOL, R_CF_ON, R_CF_S = range(6)
 
+# Lane cells a lane region covers only partly are split into LANE_SUB x LANE_SUB sub-cells
+# (compile.py): a power of two, so that the kernel's sub-cell ``int(f * LANE_SUB)`` of a point's
+# grid coordinate ``f`` lies exactly within its cell ``int(f)``; 8 was no faster and took 2-4x
+# the compile time (docs/world.md, "Speed"). Defined here, not in compile.py: the numba cache of
+# these kernels is invalidated by edits of this file only, and the kernel freezes the value.
+LANE_SUB = 4
+
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 
@@ -177,20 +184,40 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
     # can place a point within rounding of a cell border in the neighbour cell, which is safe:
     # cell lists and the "full" / "simple" flags are built with slack far above rounding.
     icell, ilcell = 1.0 / cell, 1.0 / lcell
-    use_rows = len(lrid) == lnx * lny  # compile.py's ``_lane_rows`` (else: the lists only)
-    scs = np.empty((T, 2))  # per trajectory: sin, cos of each waypoint's heading
+    use_rows = len(lrid) >= lnx * lny  # compile.py's ``_lane_rows`` (else: the lists only)
+    # Per trajectory: each waypoint's heading [rad] (a contiguous copy), its sin and cos.
+    hdg, sn, cn = np.empty(T), np.empty(T), np.empty(T)
+    hsn, hcn = np.empty(T), np.empty(T)  # per step k-1 -> k: sin, cos of half its heading change
+    vec = T >= 8  # (A) below: the vector loops for full trajectories (not for short chunks)
     stp = np.empty((T, 2))  # per trajectory: chord [m] and heading change [rad] of step k-1 -> k
     for b in range(B):
-        # A: sin / cos of every heading, and a cheap finiteness screen (independent iterations,
-        # so the CPU overlaps the polynomial chains; one loop with everything would serialise).
+        # A: sin / cos of every heading, and a cheap finiteness screen. Over a contiguous copy
+        # of the headings into separate sin and cos arrays the loop vectorises (the strided
+        # loads and stores kept it scalar: about 0.25 against 0.14 us per 30 headings), and so
+        # does the sin / cos of each step's half heading change (for (B), where no wrap is
+        # needed: the same function of the same value), which (B)'s chain of dependent checks
+        # computed at about twice the cost. Short batches (2-waypoint chunks) skip the copies
+        # and the extra loop, as a precaution: they are a fixed cost per trajectory.
         big = False
-        for k in range(T):
-            h = traj[b, k, 2]
-            scs[k, 0], scs[k, 1] = sincos_bounded(h)
-            big |= not (abs(h) < 1e5)
+        if vec:
+            for k in range(T):
+                hdg[k] = traj[b, k, 2]
+            for k in range(T):
+                sn[k], cn[k] = sincos_bounded(hdg[k])
+            for k in range(1, T):
+                hr = 0.5 * (hdg[k] - hdg[k - 1])
+                hsn[k], hcn[k] = ksin(hr, 0.0), kcos(hr, 0.0)
+            for k in range(T):
+                big |= not (abs(hdg[k]) < 1e5)
+        else:
+            for k in range(T):
+                h = traj[b, k, 2]
+                hdg[k] = h
+                sn[k], cn[k] = sincos_bounded(h)
+                big |= not (abs(h) < 1e5)
         if big:  # rare: huge or non-finite headings
             for k in range(T):
-                scs[k, 0], scs[k, 1] = sincos(traj[b, k, 2])
+                sn[k], cn[k] = sincos(hdg[k])
         screen = 0.0
         for k in range(T):
             screen += traj[b, k, 0] + traj[b, k, 1] + traj[b, k, 2] + traj[b, k, 3]
@@ -214,7 +241,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
         arc_prev = chord_prev = 0.0
         # B: waypoint k's speed column and separation, and the step k-1 -> k (reports k).
         for k in range(T):
-            x, y, h, v = traj[b, k, 0], traj[b, k, 1], traj[b, k, 2], traj[b, k, 3]
+            x, y, v = traj[b, k, 0], traj[b, k, 1], traj[b, k, 3]
             hit = 0  # the reason bits found at waypoint k
             if v > vmax_c or v < vmin_c:
                 hit |= SPEED
@@ -227,11 +254,15 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 h0, v0 = traj[b, k - 1, 2], traj[b, k - 1, 3]
                 dx, dy = x - x0, y - y0
                 chord = math.sqrt(dx * dx + dy * dy)
-                dh = _wrap(traj[b, k, 2] - h0)
+                raw = traj[b, k, 2] - h0
+                dh = _wrap(raw)
                 stp[k, 0], stp[k, 1] = chord, dh  # (C) reads them back: the same values
                 hd = 0.5 * dh
                 if abs(hd) <= 0.7853981633974483:  # the common case: no argument reduction
-                    hs, hc = ksin(hd, 0.0), kcos(hd, 0.0)
+                    if vec and dh == raw:  # (A) evaluated them at the same argument
+                        hs, hc = hsn[k], hcn[k]
+                    else:
+                        hs, hc = ksin(hd, 0.0), kcos(hd, 0.0)
                 else:
                     hs, hc = sincos(hd)
                 half = abs(hd)
@@ -274,7 +305,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                     badh = False
                     if chord > 4.0 * pos:
                         # Direction h0 + dh/2 by the angle-sum formula (no further sin / cos).
-                        s0, c0 = scs[k - 1, 0], scs[k - 1, 1]
+                        s0, c0 = sn[k - 1], cn[k - 1]
                         ux, uy = c0 * hc - s0 * hs, s0 * hc + c0 * hs
                         along = dx * ux + dy * uy
                         perp = abs(dx * uy - dy * ux)
@@ -293,40 +324,47 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
         run = 0  # consecutive contraflow waypoints
         for k in range(first if fast else T):
             x, y, v = traj[b, k, 0], traj[b, k, 1], traj[b, k, 3]
-            sh, ch = scs[k, 0], scs[k, 1]
+            sh, ch = sn[k], cn[k]
             hit = 0
             inside = not (x < x_lo or x > x_hi or y < y_lo or y > y_hi)
             # Lanes (wrong way / oncoming lane, lane speed limits, Rule 9).
             if n_seg > 0 and not (fast and hit):
                 j0 = j1 = ql = f0 = f1 = 0
-                simple = row_done = a1 = a2 = False
+                simple = row_done = a0 = a1 = a2 = False
                 if inside and not (x < lx_lo or x > lx_hi or y < ly_lo or y > ly_hi):
-                    ql = min(int((y - ly_lo) * ilcell), lny - 1) * lnx + min(
-                        int((x - lx_lo) * ilcell), lnx - 1
-                    )
+                    fx, fy = (x - lx_lo) * ilcell, (y - ly_lo) * ilcell
+                    ix, iy = min(int(fx), lnx - 1), min(int(fy), lny - 1)
+                    ql = iy * lnx + ix
                     # A simple cell (decided at compile time) lists the segments that contain
                     # all of it: no need to read its candidate list (an empty one acts alike).
                     lr = lrid[ql] if use_rows else 0
+                    if lr < 0:  # a cell the lanes cover partly: its sub-cell's row
+                        sx = min(max(int(fx * LANE_SUB) - ix * LANE_SUB, 0), LANE_SUB - 1)
+                        sy = min(max(int(fy * LANE_SUB) - iy * LANE_SUB, 0), LANE_SUB - 1)
+                        lr = lrid[sy * LANE_SUB + sx - lr]
                     if use_rows and lrow[lr, 0] != 0.0:
                         # A cell one row decides (compile.py, ``_lane_rows``): the verdict of
                         # the list loops below, without their dependent loads. The headings
                         # that agree with each directed segment (along * direction >= 0):
                         a1 = ch * lrow[lr, 3] + sh * lrow[lr, 4] >= 0.0
                         a2 = ch * lrow[lr, 5] + sh * lrow[lr, 6] >= 0.0
+                        # A third, another lane's (NaN in the rows without one: it never
+                        # agrees): agreeing with it is agreeing with a lane.
+                        a0 = ch * lrow[lr, 8] + sh * lrow[lr, 9] >= 0.0
                         # Two segments of one lane that disagree: the nearer one decides.
-                        row_done = lrow[lr, 7] == 0.0 or a1 == a2
+                        row_done = (lrow[lr, 7] == 0.0) | (a1 == a2) | a0
                     if row_done:
                         vlim = lrow[lr, 1]
-                        contra = lrow[lr, 2] > 0.0 and not a1 and not a2
+                        contra = lrow[lr, 2] > 0.0 and not (a1 | a2 | a0)
                         if vlim >= 0.0 and v > vlim * (1.0 + rel) + 1e-9:
                             hit |= SPEED
                         run = run + 1 if contra else 0
                         if cf_on and run > 0 and run * dt > cf_s + 1e-9:
                             hit |= ONCOMING if cf_s > 0.0 else WRONG
-                    simple = lsimple[ql] != 0
                     if row_done:
                         pass
-                    elif simple:
+                    elif lsimple[ql] != 0:
+                        simple = True
                         f0, f1 = lin_s[ql], lin_s[ql + 1]
                         j0, j1 = 0, 1
                     else:
@@ -401,7 +439,7 @@ def _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, 
                 n = 0
                 if k > 0 and sweep_on:
                     x0, y0, h0 = traj[b, k - 1, 0], traj[b, k - 1, 1], traj[b, k - 1, 2]
-                    ac, as_ = scs[k - 1, 1], scs[k - 1, 0]
+                    ac, as_ = cn[k - 1], sn[k - 1]
                     ddx, ddy = x - x0, y - y0
                     chord, dh = stp[k, 0], stp[k, 1]  # from (B), which judged every step < first
                     half = 0.5 * abs(dh)
@@ -834,7 +872,7 @@ def check_kernel(traj, kp, rp, colreg, obs_traj, box, cell, nx, ny, cs, ci, cful
     ``lane_row``: ``(LaneArrays.cell_row_id, LaneArrays.row_table)`` (None: the kernel reads
     the lane lists only; the verdicts are the same)."""
     if lane_row is None:
-        lane_row = (np.zeros(0, dtype=np.int32), np.zeros((1, 8)))
+        lane_row = (np.zeros(0, dtype=np.int32), np.zeros((1, 10)))
     lrid, lrow = lane_row
     _fused_batch(traj, kp, rp, obs_traj, box, cell, nx, ny, cs, ci, cfull, cax, cbit,
                  part_vstart, part_circle, verts, normals, emin, emax, lbox, lcell, lnx, lny,
