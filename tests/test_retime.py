@@ -115,7 +115,7 @@ def test_pick_drives_the_chosen_base_from_its_own_start():
     out = retime(base, acc, DT, LIM, pick)
     assert out.shape == (3, 31, 4)
     np.testing.assert_array_equal(out[:, 0], base[pick, 0])
-    # Constant speed along base 4's path: the first step lies on base 4's first step direction.
+    # The same base and profile twice: the same trajectory.
     np.testing.assert_allclose(out[0], out[2])
 
 
@@ -163,7 +163,6 @@ def test_trace_re_times_distinct_bases_not_the_crowd(monkeypatch):
     # 500 copies of one candidate and 10 distinct ones: the bases are the distinct ones (and the
     # crowd once), not a uniform draw that would be almost all copies.
     import trace_forecast.reasoning._retime as rt
-    from trace_forecast.reasoning.trace import TRACE
 
     seen = {}
     real = rt.retime
@@ -173,21 +172,9 @@ def test_trace_re_times_distinct_bases_not_the_crowd(monkeypatch):
         return real(bases, accel, dt_s, limits, pick)
 
     monkeypatch.setattr(rt, "retime", spy)
-    sc = __import__("trace_forecast").make_scenario("T5")
     distinct = _bases(n=10, seed=5)
     crowd = np.repeat(_bases(n=1, seed=6), 500, axis=0)
-    base = np.concatenate([crowd, distinct])
-
-    class World:
-        def check(self, batch, t0_s, observations=None):
-            from types import SimpleNamespace
-
-            return SimpleNamespace(feasible=np.ones(len(batch), bool))
-
-    strat = TRACE(World(), None, None, retime=64, retime_bases=11)
-    strat._acc = {"extra": {}, "generated": 0, "rejected": 0}
-    ctx = __import__("types").SimpleNamespace(scenario=sc, seed=0, update_index=1, t0_s=0.0)
-    out = strat._retimed(ctx, base)
+    out, _ = _retimed_of(np.concatenate([crowd, distinct]), retime=64, retime_bases=11)
     assert len(out) == 64
     b = seen["bases"]
     for d in distinct:

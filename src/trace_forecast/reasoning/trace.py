@@ -18,7 +18,8 @@ horizon) and join the tree as seeds. Nothing here sees Γ* or the true future.
 Issue 12 added (docs/strategies.md): the root call asks whole-horizon forecasts, as many as fit
 the output-token cap (kept as candidates; their first segments are the first level); a companion
 slot beside the critic (random perturbations of the critic's size, ``critic/randcf.py``);
-control-space exploration around the feasible candidates at the end; and an output that opens with
+control-space exploration around the feasible candidates at the end, and re-timing (the paths of
+the most distinct candidates driven with other speed profiles, ``_retime.py``); and an output that opens with
 the generator's best-supported proposals (``selection.supported_cover``) before farthest-point
 sampling fills the rest. The lead also holds the two best-supported root forecasts re-rooted over
 ± 2 σ of the estimate's heading and speed (the lead's fan, thinned at ε/2; docs/strategies.md).
