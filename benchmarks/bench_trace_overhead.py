@@ -37,10 +37,10 @@ class _Timed:
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def call(self, *a, **kw):
+    def call(self, *a, _method: str | None = None, **kw):
         t = time.perf_counter()
         try:
-            return getattr(self.inner, self.method)(*a, **kw)
+            return getattr(self.inner, _method or self.method)(*a, **kw)
         finally:
             self.s += time.perf_counter() - t
 
@@ -53,6 +53,9 @@ class _TimedCritic(_Timed):
 class _TimedWorld(_Timed):
     def check(self, *a, **kw):
         return self.call(*a, **kw)
+
+    def feasible_mask(self, *a, **kw):  # the fast path the explorations use
+        return self.call(*a, _method="feasible_mask", **kw)
 
 
 def main() -> None:

@@ -36,10 +36,13 @@ EXTRA[metrics]="--deselect tests/test_evaluate_metrics.py::test_dense_buckets_fa
 FILES[rules]="src/trace_forecast/world/rules.py"
 TESTS[rules]="tests/test_world_rules.py tests/test_world_colreg_horizon.py tests/test_mutants_rules.py"
 FILES[reasoning]="src/trace_forecast/reasoning/*.py"
-TESTS[reasoning]="tests/test_reasoning_strategies.py tests/test_loop_strategies.py tests/test_props_selection.py tests/test_mutants_reasoning.py tests/test_seams_inputs.py tests/test_trace_selection.py tests/test_trace_randcf.py tests/test_retime.py"
+TESTS[reasoning]="tests/test_reasoning_strategies.py tests/test_loop_strategies.py tests/test_props_selection.py tests/test_mutants_reasoning.py tests/test_seams_inputs.py tests/test_trace_selection.py tests/test_trace_randcf.py tests/test_retime.py tests/test_tree_explore.py"
 # TRACE's re-timing alone (a subset of reasoning: a quick run after a change there).
 FILES[retime]="src/trace_forecast/reasoning/_retime.py"
 TESTS[retime]="tests/test_retime.py"
+# TRACE's tree exploration alone.
+FILES[tree]="src/trace_forecast/reasoning/_tree_explore.py"
+TESTS[tree]="tests/test_tree_explore.py"
 FILES[episode]="src/trace_forecast/bench/episode.py"
 TESTS[episode]="tests/test_loop_score.py tests/test_bench_curve.py tests/test_seams_inputs.py tests/test_mutants_episode.py"
 # The real-stage bench run (13 s, paid by every mutant it covers) kills nothing the fake-toolkit tests miss

@@ -144,7 +144,7 @@ def context(
 # The tree's mechanics alone: issue 12's additions (a whole-horizon root call, the random slot
 # beside the critic, exploration and re-timing around the candidates) are switched off here, so every world-model
 # check is one of the scripted answers; tests/test_trace_*.py test those additions.
-TREE_ONLY = {"explore": 0, "retime": 0, "root_full": False}
+TREE_ONLY = {"explore": 0, "tree": 0, "retime": 0, "root_full": False}
 
 
 def build(name, sc, wm):

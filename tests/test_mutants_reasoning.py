@@ -496,7 +496,7 @@ class ProtocolCritic:
         )
 
 
-TREE = {"explore": 0, "retime": 0, "root_full": False, "companion": None}
+TREE = {"explore": 0, "tree": 0, "retime": 0, "root_full": False, "companion": None}
 
 
 # --- the plan at its edges ------------------------------------------------------------------------
@@ -569,7 +569,7 @@ def test_trace_root_call_asks_root_k_whole_horizon_answers():
     for root_k, want in ((3, 3), (None, min(64, max_k_under_cap(sc.n_steps + 1)))):
         prop = Answers(curve(0.0))
         t = make_strategy(
-            "trace-nocritic", world=wm, proposer=prop, explore=0, retime=0, root_k=root_k
+            "trace-nocritic", world=wm, proposer=prop, explore=0, tree=0, retime=0, root_k=root_k
         )
         t.update(_ctx(sc))
         first, *rest = prop.requests
@@ -589,7 +589,13 @@ def test_trace_root_answers_are_kept_whole_counted_and_lead_the_output():
     sc, wm = _scene(N_OUT, 1)
     makers = [curve(-0.05), curve(0.05), curve(0.0), curve(1e-6), curve(2e-6), speeding(0.0)]
     t = make_strategy(
-        "trace-nocritic", world=wm, proposer=Answers(*makers), explore=0, retime=0, lead_max=0
+        "trace-nocritic",
+        world=wm,
+        proposer=Answers(*makers),
+        explore=0,
+        tree=0,
+        retime=0,
+        lead_max=0,
     )
     r = t.update(_ctx(sc))
     assert r.calls == 1 and r.extra["root_full"] == 6
@@ -809,6 +815,7 @@ def _explore_one(explore, sigma=(0.03, 1.0), makers=None, seed=0):
         root_full=False,
         explore=explore,
         explore_sigma=sigma,
+        tree=0,
         retime=0,
     )
     ctx = _ctx(sc, seed=seed)
@@ -843,12 +850,90 @@ def test_exploration_sigma_means_the_random_slots_sigma():
     assert 0.75 < ratio < 1.4
 
 
+def test_exploration_is_deterministic_given_the_seed():
+    a, b = _explore_one(40, seed=3)[3], _explore_one(40, seed=3)[3]
+    np.testing.assert_array_equal(a.hypotheses, b.hypotheses)
+    assert not np.array_equal(a.hypotheses, _explore_one(40, seed=4)[3].hypotheses)
+
+
 def test_exploration_of_one_sample_none_and_without_a_feasible_base():
     assert _explore_one(1)[3].extra["explore_checked"] == 1
     r0 = _explore_one(0)[3]
     assert len(r0.hypotheses) == 1 and r0.generated == 1 and "explored" not in r0.extra
     _sc, _wm, _ctx1, bad = _explore_one(16, makers=(speeding(0.0),))
     assert not bad.feasible.any() and bad.generated == 1 and bad.extra.get("explored", 0) == 0
+
+
+def _tree_one(tree, fan=3, levels=3, seed=0, makers=None, frontier=16):
+    sc, wm = _scene(4096, 1)
+    t = make_strategy(
+        "trace-nocritic", world=wm, proposer=Answers(*(makers or (curve(0.0),))), depth=1, k=1,
+        root_full=False,
+        retime=0, lead_fan=(1, 1), tree=tree, tree_levels=levels, tree_fan=fan,
+        tree_frontier=frontier,
+    )  # fmt: skip
+    ctx = _ctx(sc, xy=(160.0, 100.0), seed=seed)  # 40 m from the map's edge: some leaves leave it
+    return ctx, t.update(ctx)
+
+
+def test_tree_exploration_grows_from_the_start_fan_and_is_counted():
+    from trace_forecast.reasoning._model_based import start_fan
+
+    ctx, r = _tree_one(300)
+    _ctx0, r0 = _tree_one(0)
+    assert "tree_checked" not in r0.extra and len(r0.hypotheses) == 1
+    ex = r.extra
+    assert ex["tree_checked"] == 300 and 0 < ex["tree_rejected"] < 300
+    assert (r.generated, r.rejected) == (r0.generated + 300, r0.rejected + ex["tree_rejected"])
+    assert len(r.hypotheses) == 1 + ex["tree_explored"] and ex["tree_explored"] > 0
+    leaves = r.hypotheses[1:]
+    assert r.feasible.all() and leaves.shape[1] == ctx.scenario.n_steps + 1
+    fan = start_fan(ctx, 3, 3)
+    starts = np.unique(leaves[:, 0], axis=0)
+    assert len(starts) > 1 and all(np.isclose(fan, s).all(1).any() for s in starts)
+    # Its own random stream: the same leaves whatever the other explorations draw
+    _c, r2 = _tree_one(300)
+    np.testing.assert_array_equal(r2.hypotheses, r.hypotheses)
+    _c, r3 = _tree_one(300, seed=1)
+    assert not np.array_equal(r3.hypotheses[1:], leaves)
+    _c, r1 = _tree_one(300, fan=1)
+    np.testing.assert_allclose(
+        r1.hypotheses[:, 0], np.broadcast_to(fan[4], (len(r1.hypotheses), 4))
+    )
+    # One sample is a tree (one per level); the frontier option reaches the tree
+    assert _tree_one(1)[1].extra["tree_checked"] == 3
+    _c, one = _tree_one(300, frontier=1)
+    cut = round(2 * ctx.scenario.n_steps / 3) + 1
+    assert len(np.unique(one.hypotheses[1:, :cut], axis=0)) == 1 < len(one.hypotheses) - 1
+    # Where nothing proposed is feasible, the tree still explores
+    _c, bad = _tree_one(300, makers=(speeding(0.0),))
+    assert (~bad.feasible).sum() == 1  # the answer; feasible outputs come first
+    assert bad.extra["tree_explored"] == bad.feasible.sum() > 0
+
+
+def test_feasible_is_the_world_models_fast_path_with_checks_verdicts():
+    sc, wm = _scene(8, 1)
+    t = make_strategy("tot", world=wm, proposer=Answers(curve(0.0)))
+    rng = np.random.default_rng(0)
+    x0 = np.column_stack([rng.uniform(0, 220, 300), rng.uniform(0, 220, 300)])
+    x0 = np.column_stack([x0, rng.uniform(-3, 3, 300), rng.uniform(0, 15, 300)])
+    u = np.stack([rng.uniform(-3, 3, (300, 12)), rng.uniform(-0.2, 0.2, (300, 12))], -1)
+    batch = rollout(x0, u, sc.dt_s, sc.limits)
+    want = wm.check(batch, 0.0).feasible
+    assert 0 < want.sum() < 300
+    calls = []
+    real = wm.feasible_mask
+    wm.feasible_mask = lambda *a, **k: calls.append(1) or real(*a, **k)
+    np.testing.assert_array_equal(t.feasible(batch, 0.0), want)
+    assert calls == [1]
+    assert t.feasible(batch[:0], 0.0).shape == (0,)
+
+    class CheckOnly:  # a world model without the fast path
+        def check(self, b, t0_s, observations=None):
+            return wm.check(b, t0_s, observations=observations)
+
+    t2 = make_strategy("tot", world=CheckOnly(), proposer=Answers(curve(0.0)))
+    np.testing.assert_array_equal(t2.feasible(batch, 0.0), want)
 
 
 # --- the base: counts, times, types -----------------------------------------------------------------
@@ -1048,7 +1133,7 @@ def test_trace_on_a_two_step_horizon_cuts_the_roots_answers_to_one_step():
     wm = WorldModel(sc)
     prop = Answers(curve(0.0), curve(0.05))
     r = make_strategy(
-        "trace-nocritic", world=wm, proposer=prop, explore=0, retime=0, depth=2
+        "trace-nocritic", world=wm, proposer=prop, explore=0, tree=0, retime=0, depth=2
     ).update(_ctx(sc))
     assert sc.n_steps == 2 and r.calls == 3 and r.extra["root_full"] == 2
     assert r.hypotheses.shape[1:] == (3, 4) and r.feasible.all()
@@ -1147,7 +1232,7 @@ def test_other_strategies_ask_without_previous_or_final_set():
 # --- TRACE's lead fan ----------------------------------------------------------------------------
 def _fanned(sc, wm, **kw):
     prop = Answers(curve(0.0), curve(0.004), curve(-0.004))
-    t = make_strategy("trace-nocritic", world=wm, proposer=prop, explore=0, retime=0, **kw)
+    t = make_strategy("trace-nocritic", world=wm, proposer=prop, explore=0, tree=0, retime=0, **kw)
     return t, t.update(_ctx(sc))
 
 
@@ -1209,7 +1294,7 @@ def test_trace_lead_opens_with_the_fanned_forecast_then_its_fan_then_the_rest():
     # (4 and 6 m/s) follows the lead's first member; the rest of the lead (towards the sharp arc) after.
     sc, wm = _scene(N_OUT, 5)
     prop = Answers(curve(0.0), curve(0.004), curve(-0.004), curve(0.03))
-    kw = {"explore": 0, "retime": 0, "lead_fan": (1, 3), "lead_fan_top": 1}
+    kw = {"explore": 0, "tree": 0, "retime": 0, "lead_fan": (1, 3), "lead_fan_top": 1}
     r = make_strategy("trace-nocritic", world=wm, proposer=prop, **kw).update(_ctx(sc))
     assert r.extra["lead"] == 4 and r.extra["lead_fan_checked"] == 2
     h = r.hypotheses

@@ -67,8 +67,10 @@ class FakeWorld:
         reasons = [[c for c in per if per[c][i]] for i in range(B)]
         return Verdict(feasible, first, reasons)
 
-    def feasible_mask(self, batch, t0_s):
-        return self.check(batch, t0_s).feasible
+    def feasible_mask(self, batch, t0_s, observations=None):
+        """The world model's fast path contract: ``(feasible (B,), first violating step (B,))``."""
+        v = self.check(batch, t0_s, observations)
+        return v.feasible, v.first_violation_step
 
 
 class FakeEpisode:

@@ -129,20 +129,21 @@ def test_tree_counts_are_the_strategys_own(recorded):
         gen = sum(lv["proposals"] + lv["counterfactuals"] for lv in h["tree"])
         assert [lv["level"] for lv in h["tree"]] == [1, 2, 3]
         # Beyond the tree's batches, F checked the root's answers' first segments again, the
-        # lead's fan, the exploration samples and the re-timings: TRACE says how many, and they
+        # lead's fan, the tree exploration's partial trajectories and the re-timings: TRACE says how many, and they
         # close the count.
         ex = h["extra"]
         assert ex["root_full"] == h["tree"][0]["proposals"] == calls[0] * root_k
-        assert ex["explore_checked"] == trace.explore
+        assert trace.explore == 0 and "explore_checked" not in ex  # the tree replaced it
+        assert ex["tree_checked"] == trace.tree_levels * (trace.tree // trace.tree_levels)
         fan = ex["lead_fan_checked"]
         assert 0 < fan <= trace.lead_fan_top * (7 * 7 - 1)  # the default 7 x 7 fan, centre left out
         assert ex["retime_checked"] == trace.retime
-        checked = ex["root_full"] + fan + ex["explore_checked"] + ex["retime_checked"]
+        checked = ex["root_full"] + fan + ex["tree_checked"] + ex["retime_checked"]
         assert gen + checked == u["generated"]
         # Rejected: the tree's, the exploration's, and at most every root answer's prefix and
         # every fan member again.
         kept = sum(lv["proposals_kept"] + lv["counterfactuals_kept"] for lv in h["tree"])
-        low = gen - kept + ex["explore_checked"] - ex["explored"]
+        low = gen - kept + ex["tree_rejected"]
         low += ex["retime_checked"] - ex["retimed"]
         assert low <= u["rejected"] <= low + ex["root_full"] + fan
         assert all(lv["counterfactuals"] > 0 for lv in h["tree"])  # TRACE runs its critic
@@ -378,3 +379,26 @@ def test_both_files_read_back_to_the_same_shapes(recorded, tmp_path):
         assert a["forecast/output"] == len(h["trajectories"])
     out = draw_readback(d / "t2.mcap", 18.0, tmp_path / "x.png", skip=("forecast/L",))
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_tap_keeps_fast_path_batches_as_checks_without_consuming_a_call():
+    from trace_forecast.viz.recording import Tap
+    from trace_forecast.world import WorldModel
+    from trace_forecast.world.synthetic import base_spec, make
+
+    sc = make(base_spec("road"))
+    tap = Tap()
+    world = tap.world(WorldModel(sc))
+    x = np.linspace(100.0, 110.0, 5)
+    good = np.stack([x, np.full(5, 100.0), np.zeros(5), np.full(5, 10.0)], -1)[None]
+    bad = good.copy()
+    bad[0, :, 0] += 200.0  # off the map
+    batch = np.concatenate([good, bad])
+    tap._last = "proposer"  # a generator call is pending
+    ok, first = world.feasible_mask(batch, 0.0)
+    assert ok.tolist() == [True, False] and first[0] == -1 and first[1] >= 0
+    world.check(batch, 0.0)
+    ev = tap.take()
+    assert [e.kind for e in ev] == ["check", "proposal"]
+    assert ev[0].feasible.tolist() == [True, False] and ev[0].reasons == ((), ())
+    assert ev[1].reasons[0] == () and "map.offroad" in ev[1].reasons[1]

@@ -163,6 +163,16 @@ class Strategy(ABC):
         """F on a batch (empty batches allowed)."""
         return self.world.check(batch, t0_s, observations=observations)
 
+    def feasible(self, batch: np.ndarray, t0_s: float) -> np.ndarray:
+        """F's verdict alone, ``(B,)`` bool: the world model's fast path where it has one
+        (``feasible_mask``: the same verdicts, each trajectory's checks stopping at its first
+        violation, no reason lists), else :meth:`check`. For the samples only counted, not shown."""
+        batch = np.asarray(batch, float)
+        fast = getattr(self.world, "feasible_mask", None)
+        if fast is None or len(batch) == 0:
+            return np.asarray(self.check(batch, t0_s).feasible, bool)
+        return np.asarray(fast(batch, t0_s)[0], bool)
+
     def count_generated(self, verdict_feasible: np.ndarray) -> None:
         """Record trajectories produced by the generator or critic and F's verdicts on them."""
         f = np.asarray(verdict_feasible, bool)

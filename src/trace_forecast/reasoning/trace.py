@@ -62,7 +62,14 @@ class TRACE(ToT):
         explore: control-space samples around the feasible candidates at the end (latent offsets
             ~ N(0, σ²) over three segments, :func:`~trace_forecast.critic.randcf.perturb`, σ
             log-uniform over ``explore_sigma``: from a nudge to the whole control space), filtered
-            by F; 0: none. Not part of the critic slot: ``trace-randcf`` has them too.
+            by F; 0 (the default since the tree below replaced it): none. Not part of the critic
+            slot: ``trace-randcf`` has them too.
+        tree: samples of the segment-wise random tree exploration (:func:`~._tree_explore.tree_explore`):
+            ``tree_levels`` segments, each level extending the ``tree_frontier`` most distinct
+            feasible partial trajectories with constant controls uniform over the limits, from a
+            ``tree_fan × tree_fan`` grid of start states over ± 2 σ of the estimate's heading and
+            speed; the full-horizon survivors are candidates. 0: none. Not part of the critic
+            slot either.
         retime: re-timings of feasible candidates: the same path driven with another speed
             profile (:func:`~._retime.retime`; three pieces of acceleration uniform over ± the
             target's ``max_accel_mps2``), from the ``retime_bases`` most distinct candidates
@@ -96,8 +103,12 @@ class TRACE(ToT):
         lead_max: float = 0.5,
         root_full: bool = True,
         root_k: int | None = None,
-        explore: int = 2048,
+        explore: int = 0,
         explore_sigma: tuple[float, float] = (0.03, 1.0),
+        tree: int = 4096,
+        tree_levels: int = 3,
+        tree_frontier: int = 64,
+        tree_fan: int = 3,
         lead_fan: tuple[int, int] = (7, 7),
         lead_fan_top: int = 2,
         retime: int = 2048,
@@ -122,6 +133,8 @@ class TRACE(ToT):
         self.companion = companion
         self.explore = int(explore)
         self.explore_sigma = (float(explore_sigma[0]), float(explore_sigma[1]))
+        self.tree, self.tree_levels = int(tree), int(tree_levels)
+        self.tree_frontier, self.tree_fan = int(tree_frontier), int(tree_fan)
         self.lead_fan = (int(lead_fan[0]), int(lead_fan[1]))
         self.lead_fan_top = int(lead_fan_top)
         self.retime, self.retime_bases = int(retime), int(retime_bases)
@@ -165,26 +178,52 @@ class TRACE(ToT):
         return children[:, : end + 1]
 
     def _explore(self, ctx: UpdateContext, base: np.ndarray) -> np.ndarray:
-        """``explore`` samples around ``base (B, T, 4)`` (F-feasible), then ``retime`` re-timings of
-        its most distinct members; the feasible ones returned."""
+        """``explore`` samples around ``base (B, T, 4)`` (F-feasible), the ``tree`` exploration from
+        the estimate (which needs no base: it runs where nothing proposed is feasible), then
+        ``retime`` re-timings of ``base``'s most distinct members; the feasible ones returned."""
         from ..critic.randcf import draw, perturb
 
-        if len(base) == 0:
-            return base[:0]
         out = base[:0]
-        if self.explore > 0:
+        if self.explore > 0 and len(base):
             rng = np.random.default_rng([int(ctx.seed), int(ctx.update_index), 7])
             pick = rng.integers(0, len(base), self.explore)
             normals, cuts = draw(rng, self.explore)
             lo, hi = np.log(self.explore_sigma[0]), np.log(self.explore_sigma[1])
             normals *= np.exp(rng.uniform(lo, hi, self.explore))[:, None, None]  # σ per sample
             out = perturb(ctx.scenario, base[pick], 1, 1.0, normals, cuts)[:, 0]
-            f = self.check(out, ctx.t0_s).feasible
+            f = self.feasible(out, ctx.t0_s)
             self.count_generated(f)
             self._acc["extra"]["explore_checked"] = len(out)
             self._acc["extra"]["explored"] = int(f.sum())
             out = out[f]
-        return np.concatenate([out, self._retimed(ctx, base)])
+        return np.concatenate([out, self._tree(ctx), self._retimed(ctx, base)])
+
+    def _tree(self, ctx: UpdateContext) -> np.ndarray:
+        """The F-feasible leaves of the random tree (:mod:`._tree_explore`) from the start fan."""
+        sc = ctx.scenario
+        if self.tree <= 0:
+            return np.empty((0, sc.n_steps + 1, 4))
+        from ._model_based import start_fan
+        from ._tree_explore import tree_explore
+
+        checked = [0, 0]  # partial trajectories judged, rejected
+
+        def check(partial: np.ndarray) -> np.ndarray:
+            f = self.feasible(partial, ctx.t0_s)
+            self.count_generated(f)
+            checked[0] += len(f)
+            checked[1] += int((~f).sum())
+            return f
+
+        rng = np.random.default_rng([int(ctx.seed), int(ctx.update_index), 13])
+        starts = start_fan(ctx, self.tree_fan, self.tree_fan)
+        leaves = tree_explore(
+            check, starts, sc.n_steps, sc.dt_s, sc.limits, rng, self.tree,
+            self.tree_levels, self.tree_frontier,
+        )  # fmt: skip
+        self._acc["extra"]["tree_checked"], self._acc["extra"]["tree_rejected"] = checked
+        self._acc["extra"]["tree_explored"] = len(leaves)
+        return leaves
 
     def _retimed(self, ctx: UpdateContext, base: np.ndarray) -> np.ndarray:
         """``retime`` re-timings (:mod:`._retime`) of the ``retime_bases`` most distinct members of
@@ -200,7 +239,7 @@ class TRACE(ToT):
         pick = rng.integers(0, len(bases), self.retime)
         acc = speed_profiles(rng, self.retime, sc.n_steps, sc.limits.max_accel_mps2)
         out = retime(bases, acc, sc.dt_s, sc.limits, pick)
-        f = self.check(out, ctx.t0_s).feasible
+        f = self.feasible(out, ctx.t0_s)
         self.count_generated(f)
         self._acc["extra"]["retime_checked"] = len(out)
         self._acc["extra"]["retimed"] = int(f.sum())
@@ -269,7 +308,7 @@ class TRACE(ToT):
             np.tile(starts, (len(top), 1)), np.repeat(u, len(starts), axis=0), sc.dt_s, sc.limits
         )
         owner = np.repeat(np.arange(len(top)), len(starts))
-        f = self.check(out, ctx.t0_s).feasible
+        f = self.feasible(out, ctx.t0_s)
         self.count_generated(f)
         self._acc["extra"]["lead_fan_checked"] = len(out)
         return out[f], owner[f]

@@ -135,7 +135,8 @@ class Tap:
 
     A check is a ``counterfactual`` when the critic was called since the previous check, a
     ``proposal`` when the generator was; the level is the number of proposal checks before it in
-    the update. The wrapped objects forward every other attribute unchanged, so the run is the same
+    the update. The world model's fast path (``feasible_mask``: TRACE's explorations) is kept as
+    a ``check`` with no reasons. The wrapped objects forward every other attribute unchanged, so the run is the same
     run (the tap only copies positions).
     """
 
@@ -194,6 +195,24 @@ class _Wrapped:
         v = self._inner.check(batch, t0_s, observations=observations)
         self._tap._checked(batch, v, observations)
         return v
+
+    def feasible_mask(self, batch: Any, t0_s: float = 0.0, observations: Any = None) -> Any:
+        """The fast path (verdicts without reasons): kept as a ``check`` event, reasons empty;
+        it does not end a proposal or critic call (only :meth:`check` classifies batches)."""
+        ok, first = self._inner.feasible_mask(batch, t0_s, observations=observations)
+        b = np.asarray(batch, float)
+        b = b[None] if b.ndim == 2 else b
+        if len(b):
+            self._tap.events.append(
+                TreeEvent(
+                    "check",
+                    max(self._tap._level, 0),
+                    np.array(b[..., :2], dtype=np.float32),
+                    np.asarray(ok, bool).copy(),
+                    ((),) * len(b),
+                )
+            )
+        return ok, first
 
     def propose(self, request: Any) -> Any:
         self._tap._last = "proposer"
