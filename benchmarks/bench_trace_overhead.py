@@ -31,31 +31,31 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 class _Timed:
     """Wraps the critic or the world model and adds up the wall time spent inside it."""
 
-    def __init__(self, inner, method: str) -> None:
-        self.inner, self.method, self.s = inner, method, 0.0
+    def __init__(self, inner) -> None:
+        self.inner, self.s = inner, 0.0
 
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def call(self, *a, _method: str | None = None, **kw):
+    def call(self, method: str, *a, **kw):
         t = time.perf_counter()
         try:
-            return getattr(self.inner, _method or self.method)(*a, **kw)
+            return getattr(self.inner, method)(*a, **kw)
         finally:
             self.s += time.perf_counter() - t
 
 
 class _TimedCritic(_Timed):
     def counterfactuals(self, *a, **kw):
-        return self.call(*a, **kw)
+        return self.call("counterfactuals", *a, **kw)
 
 
 class _TimedWorld(_Timed):
     def check(self, *a, **kw):
-        return self.call(*a, **kw)
+        return self.call("check", *a, **kw)
 
     def feasible_mask(self, *a, **kw):  # the fast path the explorations use
-        return self.call(*a, _method="feasible_mask", **kw)
+        return self.call("feasible_mask", *a, **kw)
 
 
 def main() -> None:
@@ -93,7 +93,7 @@ def main() -> None:
         critic = load_critic(a.critic)
     else:
         critic = tk.load_critic()
-    critic = _TimedCritic(critic, "counterfactuals") if critic is not None else None
+    critic = _TimedCritic(critic) if critic is not None else None
     name = "trace-nocritic" if a.no_critic else "trace"
     parts = _time_parts() if a.parts else None
     print(f"method {name}, proposer offline, seed {a.seed}; own = wall - generator latency [ms]")
@@ -107,7 +107,7 @@ def main() -> None:
     for task in a.tasks.split(","):
         sc = tk.make_scenario(task)
         ep = tk.make_episode(sc, a.seed)
-        world = _TimedWorld(tk.world_model(sc), "check")
+        world = _TimedWorld(tk.world_model(sc))
         own, lat, gen, crit_s, world_s, part_s = [], [], [], [], [], []
         for rep in range(a.repeat):
             strat = make_strategy(
@@ -191,7 +191,7 @@ def ab_critic(a) -> None:
     for task in a.tasks.split(","):
         sc = tk.make_scenario(task)
         ep = tk.make_episode(sc, a.seed)
-        crit = {k: _TimedCritic(c, "counterfactuals") for k, c in (("old", old), ("new", new))}
+        crit = {k: _TimedCritic(c) for k, c in (("old", old), ("new", new))}
         own = {"old": [], "new": []}
         cs = {"old": [], "new": []}
         for rep in range(a.repeat):

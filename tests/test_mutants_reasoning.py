@@ -606,6 +606,7 @@ def test_trace_root_answers_are_kept_whole_counted_and_lead_the_output():
         world=wm,
         proposer=Answers(*makers),
         explore=0,
+        tree=0,
         retime=0,
         lead_max=1 / N_OUT,
     ).update(_ctx(sc))

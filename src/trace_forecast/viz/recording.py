@@ -136,8 +136,8 @@ class Tap:
     A check is a ``counterfactual`` when the critic was called since the previous check, a
     ``proposal`` when the generator was; the level is the number of proposal checks before it in
     the update. The world model's fast path (``feasible_mask``: TRACE's explorations) is kept as
-    a ``check`` with no reasons. The wrapped objects forward every other attribute unchanged, so the run is the same
-    run (the tap only copies positions).
+    a ``check`` with no reasons. The wrapped objects forward every other attribute unchanged, so
+    the run is the same run (the tap only copies positions).
     """
 
     def __init__(self) -> None:
@@ -168,6 +168,9 @@ class Tap:
         else:
             kind = "prune" if observations else "check"
         self._last = None
+        self._record(kind, batch, verdict.feasible, tuple(tuple(r) for r in verdict.reasons))
+
+    def _record(self, kind: str, batch: Any, feasible: Any, reasons: tuple) -> None:
         b = np.asarray(batch, float)
         if b.ndim == 2:
             b = b[None]
@@ -178,8 +181,8 @@ class Tap:
                 kind,
                 max(self._level, 0),
                 np.array(b[..., :2], dtype=np.float32),
-                np.asarray(verdict.feasible, bool).copy(),
-                tuple(tuple(r) for r in verdict.reasons),
+                np.asarray(feasible, bool).reshape(-1).copy(),
+                reasons,
             )
         )
 
@@ -200,18 +203,8 @@ class _Wrapped:
         """The fast path (verdicts without reasons): kept as a ``check`` event, reasons empty;
         it does not end a proposal or critic call (only :meth:`check` classifies batches)."""
         ok, first = self._inner.feasible_mask(batch, t0_s, observations=observations)
-        b = np.asarray(batch, float)
-        b = b[None] if b.ndim == 2 else b
-        if len(b):
-            self._tap.events.append(
-                TreeEvent(
-                    "check",
-                    max(self._tap._level, 0),
-                    np.array(b[..., :2], dtype=np.float32),
-                    np.asarray(ok, bool).copy(),
-                    ((),) * len(b),
-                )
-            )
+        ok_b = np.asarray(ok, bool).reshape(-1)
+        self._tap._record("check", batch, ok_b, ((),) * len(ok_b))
         return ok, first
 
     def propose(self, request: Any) -> Any:
