@@ -865,13 +865,13 @@ def test_exploration_of_one_sample_none_and_without_a_feasible_base():
     assert not bad.feasible.any() and bad.generated == 1 and bad.extra.get("explored", 0) == 0
 
 
-def _tree_one(tree, fan=3, levels=3, seed=0, makers=None, frontier=16):
+def _tree_one(tree, fan=3, levels=3, seed=0, makers=None, frontier=16, **kw):
     sc, wm = _scene(4096, 1)
     t = make_strategy(
         "trace-nocritic", world=wm, proposer=Answers(*(makers or (curve(0.0),))), depth=1, k=1,
         root_full=False,
         retime=0, lead_fan=(1, 1), tree=tree, tree_levels=levels, tree_fan=fan,
-        tree_frontier=frontier,
+        tree_frontier=frontier, **kw,
     )  # fmt: skip
     ctx = _ctx(sc, xy=(160.0, 100.0), seed=seed)  # 40 m from the map's edge: some leaves leave it
     return ctx, t.update(ctx)
@@ -889,9 +889,17 @@ def test_tree_exploration_grows_from_the_start_fan_and_is_counted():
     assert len(r.hypotheses) == 1 + ex["tree_explored"] and ex["tree_explored"] > 0
     leaves = r.hypotheses[1:]
     assert r.feasible.all() and leaves.shape[1] == ctx.scenario.n_steps + 1
-    fan = start_fan(ctx, 3, 3)
+    # The fan spans the observation gate by default: every start the observations allow
+    gate = float(ctx.scenario.spec.observation.gate_sigmas)
+    assert gate != 2.0  # else the span below could not tell the gate from the 2 σ fan
+    fan = start_fan(ctx, 3, 3, gate)
     starts = np.unique(leaves[:, 0], axis=0)
     assert len(starts) > 1 and all(np.isclose(fan, s).all(1).any() for s in starts)
+    narrow = start_fan(ctx, 3, 3, 2.0)
+    assert not all(np.isclose(narrow, s).all(1).any() for s in starts)
+    _c, r2s = _tree_one(300, tree_span=2.0)
+    starts2 = np.unique(r2s.hypotheses[1:, 0], axis=0)
+    assert len(starts2) > 1 and all(np.isclose(narrow, s).all(1).any() for s in starts2)
     # Its own random stream: the same leaves whatever the other explorations draw
     _c, r2 = _tree_one(300)
     np.testing.assert_array_equal(r2.hypotheses, r.hypotheses)

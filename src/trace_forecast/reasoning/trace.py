@@ -67,9 +67,10 @@ class TRACE(ToT):
         tree: samples of the segment-wise random tree exploration (:func:`~._tree_explore.tree_explore`):
             ``tree_levels`` segments, each level extending the ``tree_frontier`` most distinct
             feasible partial trajectories with constant controls uniform over the limits, from a
-            ``tree_fan × tree_fan`` grid of start states over ± 2 σ of the estimate's heading and
-            speed; the full-horizon survivors are candidates. 0: none. Not part of the critic
-            slot either.
+            ``tree_fan × tree_fan`` grid of start states over ± ``tree_span`` σ of the estimate's
+            heading and speed (None, the default: the observation gate ``gate_sigmas``, i.e. every
+            start the observations allow); the full-horizon survivors are candidates. 0: none.
+            Not part of the critic slot either.
         retime: re-timings of feasible candidates: the same path driven with another speed
             profile (:func:`~._retime.retime`; three pieces of acceleration uniform over ± the
             target's ``max_accel_mps2``), from the ``retime_bases`` most distinct candidates
@@ -109,6 +110,7 @@ class TRACE(ToT):
         tree_levels: int = 3,
         tree_frontier: int = 64,
         tree_fan: int = 3,
+        tree_span: float | None = None,
         lead_fan: tuple[int, int] = (7, 7),
         lead_fan_top: int = 2,
         retime: int = 2048,
@@ -135,6 +137,7 @@ class TRACE(ToT):
         self.explore_sigma = (float(explore_sigma[0]), float(explore_sigma[1]))
         self.tree, self.tree_levels = int(tree), int(tree_levels)
         self.tree_frontier, self.tree_fan = int(tree_frontier), int(tree_fan)
+        self.tree_span = None if tree_span is None else float(tree_span)
         self.lead_fan = (int(lead_fan[0]), int(lead_fan[1]))
         self.lead_fan_top = int(lead_fan_top)
         self.retime, self.retime_bases = int(retime), int(retime_bases)
@@ -216,7 +219,8 @@ class TRACE(ToT):
             return f
 
         rng = np.random.default_rng([int(ctx.seed), int(ctx.update_index), 13])
-        starts = start_fan(ctx, self.tree_fan, self.tree_fan)
+        span = sc.spec.observation.gate_sigmas if self.tree_span is None else self.tree_span
+        starts = start_fan(ctx, self.tree_fan, self.tree_fan, float(span))
         leaves = tree_explore(
             check, starts, sc.n_steps, sc.dt_s, sc.limits, rng, self.tree,
             self.tree_levels, self.tree_frontier,
