@@ -748,6 +748,16 @@ def test_trace_refuses_fewer_than_one_draw(draws):
         )
 
 
+@pytest.mark.parametrize("span", [0.0, -2.0, float("nan")])
+def test_trace_refuses_a_tree_span_that_is_not_positive(span):
+    _sc, wm = _scene(N_OUT, 5)
+    with pytest.raises(ValueError, match=r"^tree_span must be > 0 \[σ\] or None"):
+        make_strategy("trace-nocritic", world=wm, proposer=object(), tree_span=span)
+    # The smallest positive span is taken (the refusal is not of every span)
+    t = make_strategy("trace-nocritic", world=wm, proposer=object(), tree_span=1e-9)
+    assert t.tree_span == 1e-9
+
+
 # --- TRACE's seeds ----------------------------------------------------------------------------------
 def _first_update(sc, wm, makers, t0_s):
     prop = Answers(*makers)

@@ -68,8 +68,8 @@ class TRACE(ToT):
             ``tree_levels`` segments, each level extending the ``tree_frontier`` most distinct
             feasible partial trajectories with constant controls uniform over the limits, from a
             ``tree_fan × tree_fan`` grid of start states over ± ``tree_span`` σ of the estimate's
-            heading and speed (None, the default: the observation gate ``gate_sigmas``, i.e. every
-            start the observations allow); the full-horizon survivors are candidates. 0: none.
+            heading and speed (> 0; None, the default: the observation gate ``gate_sigmas``, i.e.
+            every start the observations allow); the full-horizon survivors are candidates. 0: none.
             Not part of the critic slot either.
         retime: re-timings of feasible candidates: the same path driven with another speed
             profile (:func:`~._retime.retime`; three pieces of acceleration uniform over ± the
@@ -137,6 +137,10 @@ class TRACE(ToT):
         self.explore_sigma = (float(explore_sigma[0]), float(explore_sigma[1]))
         self.tree, self.tree_levels = int(tree), int(tree_levels)
         self.tree_frontier, self.tree_fan = int(tree_frontier), int(tree_fan)
+        if tree_span is not None and not float(tree_span) > 0.0:  # NaN too
+            raise ValueError(
+                f"tree_span must be > 0 [σ] or None (the observation gate), got {tree_span}"
+            )
         self.tree_span = None if tree_span is None else float(tree_span)
         self.lead_fan = (int(lead_fan[0]), int(lead_fan[1]))
         self.lead_fan_top = int(lead_fan_top)
