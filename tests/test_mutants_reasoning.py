@@ -588,28 +588,18 @@ def test_trace_root_answers_are_kept_whole_counted_and_lead_the_output():
     # (within 1 cm); the output opens with that best-supported one (lead: 1 of N = 8).
     sc, wm = _scene(N_OUT, 1)
     makers = [curve(-0.05), curve(0.05), curve(0.0), curve(1e-6), curve(2e-6), speeding(0.0)]
-    t = make_strategy(
-        "trace-nocritic",
-        world=wm,
-        proposer=Answers(*makers),
-        explore=0,
-        tree=0,
-        retime=0,
-        lead_max=0,
-    )
-    r = t.update(_ctx(sc))
+
+    def only_the_root(lead_max):
+        return make_strategy(
+            "trace-nocritic", world=wm, proposer=Answers(*makers), explore=0, tree=0, retime=0,
+            lead_max=lead_max,
+        )  # fmt: skip
+
+    r = only_the_root(0).update(_ctx(sc))
     assert r.calls == 1 and r.extra["root_full"] == 6
     assert (r.generated, r.rejected) == (12, 2)  # whole answers, then their first segments
     assert r.feasible.tolist() == [True] * 5  # the whole answers F accepts, nothing else
-    lead = make_strategy(
-        "trace-nocritic",
-        world=wm,
-        proposer=Answers(*makers),
-        explore=0,
-        tree=0,
-        retime=0,
-        lead_max=1 / N_OUT,
-    ).update(_ctx(sc))
+    lead = only_the_root(1 / N_OUT).update(_ctx(sc))
     assert lead.extra["lead"] == 1
     want = _path(_ctx(sc).estimate.state, np.zeros(sc.n_steps), sc)
     assert max_waypoint_distance(lead.hypotheses[:1], want[None])[0, 0] < 0.01
