@@ -270,3 +270,62 @@ def test_cli_defaults_and_python_default_are_the_shipped_recipe():
         assert getattr(shipped, key) == value
     # An old config that predates a field loads with the field's original default.
     assert CriticConfig.from_dict({"k_heads": 8}).hinge_linear == 0.0
+
+
+def test_lattice_targets_are_spread_members_of_the_variants_own_ground_truth():
+    from trace_forecast.critic.targets import lattice_targets
+    from trace_forecast.evaluate.groundtruth import ground_truth
+
+    sc = toy_scenario("road")
+    vd = variant_data(sc, "r", np.random.default_rng(3), n_eps=2, per_start=4)
+    t0, est = vd.estimates[0]
+    # One Γ* keeps the test short; the other episode's parents at the same t0 start elsewhere
+    # and must get none of its members.
+    assert (vd.t0_s == t0).sum() > (np.isclose(vd.parents[:, 0, :2], est.state[:2]).all(1)).sum()
+    vd = dataclasses.replace(vd, estimates=vd.estimates[:1])
+    k = 8
+    got = lattice_targets(vd, k, np.random.default_rng(0))
+    assert got is not None
+    tg, mask = got
+    assert tg.shape == (len(vd.parents), k, sc.n_steps + 1, 2) and mask.shape == tg.shape[:2]
+    eps = float(sc.spec.evaluation.epsilon_m)
+    g = np.asarray(ground_truth(sc, est).trajectories, float)[..., :2]
+    mine = (vd.t0_s == t0) & np.all(np.isclose(vd.parents[:, 0, :2], est.state[:2]), axis=1)
+    assert mask[mine].sum() >= 2 * mine.sum() and not mask[~mine].any()
+    dist = lambda a, b: np.linalg.norm(a - b, axis=-1).max(-1)  # noqa: E731
+    for i in np.flatnonzero(mine):
+        kept = tg[i, mask[i]]
+        # each target is a Γ* member, within the L_div margin of its parent and 2 ε apart
+        assert all(dist(g, t).min() < 1e-4 for t in kept)
+        d_par = dist(kept, vd.parents[i, :, :2])
+        assert (d_par >= 2 * eps - 1e-4).all() and (d_par <= 5 * eps + 1e-4).all()
+        pair = dist(kept[:, None], kept[None])
+        assert (pair[~np.eye(len(kept), dtype=bool)] >= 2 * eps - 1e-4).all()
+    assert (
+        lattice_targets(dataclasses.replace(vd, estimates=()), k, np.random.default_rng(0)) is None
+    )
+
+
+@pytest.mark.parametrize(
+    "opts, match",
+    [
+        (["--fit-targets", "bogus"], "fit_targets must be 'perturbations' or 'lattice'"),
+        (["--constraint-encoder", "bogus"], "constraint_encoder must be"),
+        (["--noise-only-heads", "--noise-dim", "0"], "noise_only_heads needs noise_dim > 0"),
+    ],
+)
+def test_cli_train_refuses_a_config_it_cannot_build_with_one_clear_error(
+    opts, match, tmp_path, monkeypatch, capsys
+):
+    import sys
+
+    from trace_forecast.cli.main import main
+
+    out = tmp_path / "ck"
+    argv = ["trace-forecast", "critic", "train", "--steps", "1", "--out", str(out), *opts]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as e:
+        main()
+    err = capsys.readouterr().err
+    assert e.value.code == 3 and match in err and "--help" in err and "Traceback" not in err
+    assert not out.exists()  # refused before any data was built

@@ -47,6 +47,11 @@ def train(
         False, help="pair verified targets and heads one to one in the fit term"
     ),
     fit_weight: float = typer.Option(1.0, help="weight of the fit to verified alternatives"),
+    fit_targets: str = typer.Option(
+        "perturbations",
+        help="the fit term's targets: perturbations (random, filtered by F) or lattice (members "
+        "of each training variant's own Γ*; training only)",
+    ),
     beta: float = typer.Option(0.1, help="weight of L_div"),
     constraint_encoder: str = typer.Option(
         RECIPE["constraint_encoder"],
@@ -64,7 +69,24 @@ def train(
 
     from ..critic.config import recipe
     from ..critic.train import train_critic
+    from ..errors import InputError
 
+    try:  # an option the config refuses (an unknown encoder or target source): one clear error
+        cfg = recipe(
+            noise_dim=noise_dim,
+            road_margin_frac=road_margin,
+            batch_div_weight=batch_div,
+            group_batch_frac=group_batches,
+            hinge_linear=hinge_linear,
+            noise_only_heads=noise_only_heads,
+            fit_match=fit_match,
+            fit_weight=fit_weight,
+            fit_targets=fit_targets,
+            beta=beta,
+            constraint_encoder=constraint_encoder,
+        )
+    except ValueError as e:
+        raise InputError(f"critic train: {e}; see `trace-forecast critic train --help`") from None
     # --json: stdout is the summary alone. Everything training prints (rich's progress on its
     # global console, which writes to whatever sys.stdout is at the time) goes to stderr.
     quiet = contextlib.redirect_stdout(sys.stderr) if json_out else contextlib.nullcontext()
@@ -76,18 +98,7 @@ def train(
                 flush=True,
             )
         res = train_critic(
-            cfg=recipe(
-                noise_dim=noise_dim,
-                road_margin_frac=road_margin,
-                batch_div_weight=batch_div,
-                group_batch_frac=group_batches,
-                hinge_linear=hinge_linear,
-                noise_only_heads=noise_only_heads,
-                fit_match=fit_match,
-                fit_weight=fit_weight,
-                beta=beta,
-                constraint_encoder=constraint_encoder,
-            ),
+            cfg=cfg,
             steps=steps,
             seed=seed,
             out_dir=out,

@@ -70,6 +70,10 @@ class CriticConfig:
             draws do not land on the same K manoeuvres (needs ``noise_dim > 0``).
         fit_match: pair verified targets and heads one to one in the fit term (see
             :func:`.targets.fit_loss`) instead of pulling each target's nearest head.
+        fit_targets: where the fit term's targets come from: ``perturbations`` (random control
+            perturbations filtered by the exact world model, :func:`.targets.alternative_targets`)
+            or ``lattice`` (members of the training variant's own Γ*, issue 12's "coverage of
+            training-time Γ* lattices", :func:`.targets.lattice_targets`; training only).
         hinge_linear: weight of a linear part added to L_feas's squared hinges. The squared hinge
             has no gradient at the limit, so small violations (the critic's usual ones: half a
             metre too close to the observer) cost almost nothing against L_div.
@@ -98,6 +102,7 @@ class CriticConfig:
     hinge_linear: float = 0.0
     noise_only_heads: bool = False
     fit_match: bool = False
+    fit_targets: str = "perturbations"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -111,6 +116,10 @@ class CriticConfig:
             )
         if self.noise_only_heads and self.noise_dim <= 0:
             raise ValueError("noise_only_heads needs noise_dim > 0")
+        if self.fit_targets not in ("perturbations", "lattice"):
+            raise ValueError(
+                f"fit_targets must be 'perturbations' or 'lattice', got {self.fit_targets!r}"
+            )
         if self.constraint_encoder not in ("rule_ids", "minilm"):
             raise ValueError("constraint_encoder must be 'rule_ids' or 'minilm'")
 

@@ -38,6 +38,8 @@ class VariantData:
     observer_xy: np.ndarray
     targets: np.ndarray | None = None  # (N, K, T, 2) verified alternatives, see targets.py
     target_mask: np.ndarray | None = None  # (N, K)
+    # (t0 [s], the update's state estimate) of every episode update the parents start from
+    estimates: tuple = ()
 
 
 def builtin_spec_dict(family: str) -> dict[str, Any]:
@@ -203,7 +205,14 @@ def variant_data(
     times = t0[:, None] + sc.dt_s * np.arange(T + 1)
     obs_xy = sc.observer.states(times)[..., :2]
     keep = _mostly_feasible(sc, parents, obs_xy, rng, infeasible_share)
-    return VariantData(sc, family, parents[keep], t0[keep], obs_xy[keep])
+    return VariantData(
+        sc,
+        family,
+        parents[keep],
+        t0[keep],
+        obs_xy[keep],
+        estimates=tuple(zip(t0s.tolist(), ests, strict=True)) if ests is not None else (),
+    )
 
 
 def _mostly_feasible(

@@ -82,6 +82,56 @@ def alternative_targets(vd, k: int, rng: np.random.Generator, per_sigma: int = 1
     return targets, mask
 
 
+def lattice_targets(
+    vd, k: int, rng: np.random.Generator, pool: int = 64, chunk: int = 64
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Like :func:`alternative_targets`, with the targets drawn from the training variant's own
+    ground truth Γ* (the evaluation's lattice, :func:`~trace_forecast.evaluate.groundtruth.ground_truth`,
+    for the update's estimate) instead of random perturbations filtered by F: up to ``k`` Γ*
+    members per parent within the L_div margin (5 ε), in random order, each at least 2 ε from the
+    parent and from the others. Γ* is used in training only (issue 12: "coverage of training-time
+    Γ* lattices"); the critic never sees it at inference. None without the ground-truth stage or
+    without estimates (no simulator)."""
+    try:
+        from ..evaluate.groundtruth import ground_truth
+        from ..evaluate.metrics import neighbours
+    except ImportError:
+        return None
+    if not vd.estimates:
+        return None
+    sc = vd.scenario
+    eps = float(sc.spec.evaluation.epsilon_m)
+    N, T, _ = vd.parents.shape
+    targets = np.zeros((N, k, T, 2), dtype=np.float32)
+    mask = np.zeros((N, k), dtype=bool)
+    start_xy = vd.parents[:, 0, :2]
+    for t0, est in vd.estimates:
+        ids = np.flatnonzero(
+            (vd.t0_s == t0) & np.all(np.isclose(start_xy, np.asarray(est.state)[:2]), axis=1)
+        )
+        if len(ids) == 0:
+            continue
+        g = np.asarray(ground_truth(sc, est).trajectories, float)
+        if len(g) == 0 or g.shape[1] != T:
+            continue
+        # The Γ* members within the L_div margin (5 ε: what a head is rewarded to reach) of each
+        # parent, by the metrics' exact grid-hashed ε-tube test; a random ``pool`` of them each.
+        indptr, members = neighbours(vd.parents[ids], g, 5 * eps)
+        for s in range(0, len(ids), chunk):
+            sub = ids[s : s + chunk]
+            sel = np.zeros((len(sub), pool), dtype=int)
+            ok = np.zeros((len(sub), pool), dtype=bool)
+            for r in range(len(sub)):  # per parent: a short list, drawn without replacement
+                near = members[indptr[s + r] : indptr[s + r + 1]]
+                take = rng.permutation(near)[:pool]
+                sel[r, : len(take)], ok[r, : len(take)] = take, True
+            alts = g[sel][..., :2]  # (n, pool, T, 2)
+            idx, valid = _spread_sample(alts, vd.parents[sub, :, :2], ok, k, 2 * eps, rng)
+            targets[sub] = np.take_along_axis(alts, idx[:, :, None, None], axis=1)
+            mask[sub] = valid
+    return targets, mask
+
+
 def fit_loss(children_xy, targets_xy, mask, scale_m: float, match: bool = False):
     """Mean over valid targets of a head's mean distance / ``scale_m`` (torch).
 

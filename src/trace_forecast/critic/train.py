@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import CheckpointError
 from .config import WEIGHTS_NAME, CriticConfig, recipe, write_checkpoint_config
 from .data import FAMILIES, VariantData, builtin_spec_dict, make_variant, variant_data
-from .targets import alternative_targets, fit_loss
+from .targets import alternative_targets, fit_loss, lattice_targets
 from .text import TEXT_TABLE_NAME, sentence_encoder_available
 
 STATE_NAME = "train_state.pt"
@@ -33,6 +33,7 @@ def build_dataset(
     n_eps: int = 2,
     per_start: int = 12,
     k_targets: int = 0,
+    target_source: str = "perturbations",
 ) -> dict[str, list[VariantData]]:
     """Per family, ``n_variants`` randomised variants with their parents (seeded), and with
     ``k_targets`` verified alternatives per parent when > 0 (see :mod:`.targets`)."""
@@ -44,7 +45,11 @@ def build_dataset(
             sc = make_variant(spec, rng, f"{spec['id']}-critic-train-{j}")
             vd = variant_data(sc, fam, rng, n_eps=n_eps, per_start=per_start)
             if k_targets:
-                tg = alternative_targets(vd, k_targets, rng)
+                tg = (
+                    lattice_targets(vd, k_targets, rng)
+                    if target_source == "lattice"
+                    else alternative_targets(vd, k_targets, rng)
+                )
                 if tg is not None:
                     vd.targets, vd.target_mask = tg
             out[fam].append(vd)
@@ -189,7 +194,11 @@ def train_critic(
     specs = specs or default_specs()
     t_start = time.perf_counter()
     data = build_dataset(
-        specs, seed, n_variants=n_variants, k_targets=cfg.k_heads if cfg.fit_weight > 0 else 0
+        specs,
+        seed,
+        n_variants=n_variants,
+        k_targets=cfg.k_heads if cfg.fit_weight > 0 else 0,
+        target_source=cfg.fit_targets,
     )
     t_data = time.perf_counter() - t_start
     critic = CounterfactualCritic(cfg)
