@@ -329,3 +329,45 @@ def test_cli_train_refuses_a_config_it_cannot_build_with_one_clear_error(
     err = capsys.readouterr().err
     assert e.value.code == 3 and match in err and "--help" in err and "Traceback" not in err
     assert not out.exists()  # refused before any data was built
+
+
+def test_resume_refuses_a_state_written_by_other_settings_before_building_data(
+    tmp_path, monkeypatch
+):
+    from trace_forecast.critic import train as tr
+    from trace_forecast.errors import CheckpointError
+
+    kw = {"specs": TOYS, "batch_per_family": 4, "n_variants": 1, "ckpt_every": 2}
+    kw |= {"progress": False, "seed": 3, "out_dir": tmp_path}
+    part = train_critic(steps=4, cfg=TINY, stop_after=2, **kw)
+    assert part["interrupted"]
+
+    def no_data(*a, **k):
+        raise AssertionError("the data were built before the refusal")
+
+    monkeypatch.setattr(tr, "build_dataset", no_data)
+    for change, named in (
+        ({"cfg": dataclasses.replace(TINY, beta=0.5)}, "config.beta"),
+        ({"cfg": dataclasses.replace(TINY, fit_targets="lattice")}, "config.fit_targets"),
+        ({"cfg": TINY, "steps": 6}, "steps"),
+        ({"cfg": TINY, "seed": 4}, "seed"),
+    ):
+        args = {**kw, "steps": 4, **change}
+        with pytest.raises(CheckpointError, match=rf"other settings \({named}\).*delete it"):
+            train_critic(resume=True, **args)
+    monkeypatch.undo()
+    done = train_critic(steps=4, cfg=TINY, resume=True, **kw)  # the same settings: resumes
+    assert (
+        len(done["history"]) == 4
+        and "--fit-targets"
+        not in (json.loads((tmp_path / "critic.json").read_text())["training"]["command"])
+    )
+
+
+def test_the_recorded_command_names_lattice_targets(tmp_path):
+    cfg = dataclasses.replace(TINY, fit_targets="lattice")
+    train_critic(steps=1, cfg=cfg, specs={"r": TOYS["r"]}, n_variants=1, batch_per_family=2,
+                 progress=False, out_dir=tmp_path)  # fmt: skip
+    meta = json.loads((tmp_path / "critic.json").read_text())
+    assert "--fit-targets lattice" in meta["training"]["command"]
+    assert meta["config"]["fit_targets"] == "lattice"

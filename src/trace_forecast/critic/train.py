@@ -10,6 +10,8 @@ it. At the end ``critic.pt`` + ``critic.json`` (config, sha256, how it was train
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -132,7 +134,47 @@ def _batch_indices(
     return rng.integers(0, len(vd.parents), n)
 
 
-def _save_state(path: Path, critic, opt, sched, step: int, history: list[list[float]]) -> None:
+def _run_key(cfg: CriticConfig, specs: dict, **settings: Any) -> str:
+    """What a resumed run must share with the one that wrote the state (JSON): the config, the
+    data and schedule settings and a hash of the task specs. Threads, progress and the checkpoint
+    interval may change."""
+    blob = json.dumps(specs, sort_keys=True, default=str).encode()
+    return json.dumps(
+        {"config": asdict(cfg), **settings, "specs_sha256": hashlib.sha256(blob).hexdigest()},
+        sort_keys=True,
+        default=str,
+    )
+
+
+def _check_resumable(state_path: Path, run_key: str) -> None:
+    """Refuse (before the minutes of data building) to resume a state another run wrote."""
+    import torch
+
+    try:
+        st = torch.load(state_path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises several types for a corrupt or unsafe file
+        raise CheckpointError(
+            f"cannot resume from {state_path}: {e}; delete it to start afresh"
+        ) from e
+    old = st.get("run") if isinstance(st, dict) else None
+    if old is None or old == run_key:  # a state from before the key was written: trusted
+        return
+    was, now = json.loads(old), json.loads(run_key)
+    diff = sorted(k for k in {*was, *now} if k != "config" and was.get(k) != now.get(k)) + sorted(
+        f"config.{k}"
+        for k in {*was.get("config", {}), *now["config"]}
+        if was.get("config", {}).get(k) != now["config"].get(k)
+    )
+    raise CheckpointError(
+        f"cannot resume from {state_path}: it was written by a run with other settings "
+        f"({', '.join(diff)}); resume with the same options as that run, or delete it (or "
+        "choose another --out) to start afresh"
+    )
+
+
+def _save_state(
+    path: Path, critic, opt, sched, step: int, history: list[list[float]], run_key: str = ""
+) -> None:
     import torch
 
     tmp = path.with_suffix(".tmp")
@@ -143,6 +185,7 @@ def _save_state(path: Path, critic, opt, sched, step: int, history: list[list[fl
             "sched": sched.state_dict(),
             "step": step,
             "history": torch.tensor(history, dtype=torch.float64),
+            "run": run_key,
         },
         tmp,
     )
@@ -192,6 +235,13 @@ def train_critic(
         )
     device = "cuda" if torch.cuda.is_available() else "cpu"
     specs = specs or default_specs()
+    run_key = _run_key(
+        cfg, specs, seed=seed, steps=steps, n_variants=n_variants,
+        batch_per_family=batch_per_family, lr=lr,
+    )  # fmt: skip
+    state_path = out / STATE_NAME
+    if resume and state_path.exists():
+        _check_resumable(state_path, run_key)
     t_start = time.perf_counter()
     data = build_dataset(
         specs,
@@ -209,7 +259,6 @@ def train_critic(
         opt, lambda s: min(1.0, (s + 1) / 50) * (0.1 + 0.9 * max(0.0, 1 - s / steps))
     )
     step0, history = 0, []
-    state_path = out / STATE_NAME
     if resume and state_path.exists():
         try:
             st = torch.load(state_path, map_location=device, weights_only=True)
@@ -268,7 +317,7 @@ def train_critic(
                 description=f"loss {logs[0]:+.3f} feas {logs[1]:.3f} div {logs[2]:+.3f} fit {logs[3]:.3f}",
             )
         if (step + 1) % ckpt_every == 0 or step + 1 == steps:
-            _save_state(state_path, critic, opt, sched, step + 1, history)
+            _save_state(state_path, critic, opt, sched, step + 1, history, run_key)
     if bar is not None:
         bar[0].stop()
     seconds = time.perf_counter() - t_loop
@@ -283,6 +332,7 @@ def train_critic(
             + (" --noise-only-heads" if cfg.noise_only_heads else "")
             + (" --fit-match" if cfg.fit_match else "")
             + f" --fit-weight {cfg.fit_weight} --beta {cfg.beta}"
+            + (f" --fit-targets {cfg.fit_targets}" if cfg.fit_targets != "perturbations" else "")
         ),
         "steps": steps,
         "seed": seed,
