@@ -355,6 +355,11 @@ def test_resume_refuses_a_state_written_by_other_settings_before_building_data(
         args = {**kw, "steps": 4, **change}
         with pytest.raises(CheckpointError, match=rf"other settings \({named}\).*delete it"):
             train_critic(resume=True, **args)
+    other = tmp_path / "other"
+    other.mkdir()
+    torch.save([1, 2], other / tr.STATE_NAME)  # loads under weights_only, but is no state
+    with pytest.raises(CheckpointError, match="not a training state"):
+        train_critic(resume=True, cfg=TINY, steps=4, **{**kw, "out_dir": other})
     monkeypatch.undo()
     done = train_critic(steps=4, cfg=TINY, resume=True, **kw)  # the same settings: resumes
     assert (

@@ -112,7 +112,7 @@ def lattice_targets(
         if len(ids) == 0:
             continue
         g = np.asarray(ground_truth(sc, est).trajectories, float)
-        if len(g) == 0 or g.shape[1] != T:
+        if len(g) == 0:
             continue
         # The Γ* members within the L_div margin (5 ε: what a head is rewarded to reach) of each
         # parent, by the metrics' exact grid-hashed ε-tube test; a random ``pool`` of them each.

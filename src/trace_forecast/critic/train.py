@@ -146,8 +146,9 @@ def _run_key(cfg: CriticConfig, specs: dict, **settings: Any) -> str:
     )
 
 
-def _check_resumable(state_path: Path, run_key: str) -> None:
-    """Refuse (before the minutes of data building) to resume a state another run wrote."""
+def _resumable_state(state_path: Path, run_key: str) -> dict[str, Any]:
+    """The training state at ``state_path``, read once; refused (before the minutes of data
+    building) where another run wrote it."""
     import torch
 
     try:
@@ -156,9 +157,13 @@ def _check_resumable(state_path: Path, run_key: str) -> None:
         raise CheckpointError(
             f"cannot resume from {state_path}: {e}; delete it to start afresh"
         ) from e
-    old = st.get("run") if isinstance(st, dict) else None
+    if not isinstance(st, dict):
+        raise CheckpointError(
+            f"cannot resume from {state_path}: not a training state; delete it to start afresh"
+        )
+    old = st.get("run")
     if old is None or old == run_key:  # a state from before the key was written: trusted
-        return
+        return st
     was, now = json.loads(old), json.loads(run_key)
     diff = sorted(k for k in {*was, *now} if k != "config" and was.get(k) != now.get(k)) + sorted(
         f"config.{k}"
@@ -240,8 +245,7 @@ def train_critic(
         batch_per_family=batch_per_family, lr=lr,
     )  # fmt: skip
     state_path = out / STATE_NAME
-    if resume and state_path.exists():
-        _check_resumable(state_path, run_key)
+    st = _resumable_state(state_path, run_key) if resume and state_path.exists() else None
     t_start = time.perf_counter()
     data = build_dataset(
         specs,
@@ -259,9 +263,8 @@ def train_critic(
         opt, lambda s: min(1.0, (s + 1) / 50) * (0.1 + 0.9 * max(0.0, 1 - s / steps))
     )
     step0, history = 0, []
-    if resume and state_path.exists():
-        try:
-            st = torch.load(state_path, map_location=device, weights_only=True)
+    if st is not None:
+        try:  # tensors read on the CPU: load_state_dict copies them onto the model's device
             critic.net.load_state_dict(st["model"])
             opt.load_state_dict(st["opt"])
             sched.load_state_dict(st["sched"])
