@@ -122,6 +122,18 @@ def test_the_default_choice_is_named_once(caplog):
     assert caplog.text.count("chosen by default") == 1
 
 
+def test_a_caller_that_picks_the_target_is_not_told_the_default(caplog):
+    """Inside ``target_chosen_elsewhere`` (run --target, the bench's run-i vehicle) the default is
+    not named, and the one announcement is kept for a later load that does use it."""
+    commonroad._ANNOUNCED.clear()
+    with caplog.at_level(logging.WARNING, logger="trace_forecast.scenario.commonroad"):
+        with commonroad.target_chosen_elsewhere():
+            assert load_commonroad(US101).target_id == 427
+        assert "chosen by default" not in caplog.text
+        load_commonroad(US101)
+    assert caplog.text.count("chosen by default") == 1
+
+
 def test_target_and_observer_options():
     sc = load_commonroad(US101, target_id=381, observer_id=389)
     assert sc.target_id == 381

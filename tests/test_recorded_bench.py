@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -16,6 +17,7 @@ import pytest
 from trace_forecast.bench.episode import ground_truths, run_method_episode
 from trace_forecast.bench.runner import BenchConfig, run_bench
 from trace_forecast.evaluate import metrics
+from trace_forecast.scenario import commonroad
 from trace_forecast.scenario.commonroad import load_commonroad
 from trace_forecast.sim.episode import make_episode
 from trace_forecast.sim.recorded import eligible_ids, scenario_for_run
@@ -50,7 +52,10 @@ def test_rows_name_the_target_and_score_against_the_recording(lanker):
     assert row["gt_size"] == len(gts[0].trajectories) > 0
 
 
-def test_bench_on_a_file_writes_target_id(tmp_path, lanker):
+def test_bench_on_a_file_writes_target_id(tmp_path, lanker, monkeypatch, caplog):
+    # Run i forecasts the i-th eligible vehicle: the file's default target is not named.
+    monkeypatch.setattr(commonroad, "_ANNOUNCED", set())
+    caplog.set_level(logging.WARNING, logger="trace_forecast.scenario.commonroad")
     cfg = BenchConfig(
         tasks=(LANKER, "T4"),
         methods=("cv",),
@@ -66,6 +71,7 @@ def test_bench_on_a_file_writes_target_id(tmp_path, lanker):
     rec = {int(r["run"]): r["target_id"] for r in rows if r["task"] == lanker.id}
     assert rec == {0: str(eligible_ids(lanker)[0]), 1: str(eligible_ids(lanker)[1])}
     assert {r["target_id"] for r in rows if r["task"].startswith("T4")} == {""}
+    assert "chosen by default" not in caplog.text
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -84,6 +90,7 @@ def test_run_cli_target_and_export(tmp_path, lanker):
         "--out", str(tmp_path / "r"), "--export-commonroad", str(out_xml), cwd=tmp_path,
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
+    assert "chosen by default" not in p.stderr  # --target given: no default vehicle to name
     summary = json.loads(p.stdout)
     assert summary["target_id"] == tid
     assert {r["target_id"] for r in summary["updates"]} == {tid}
@@ -96,6 +103,7 @@ def test_run_cli_target_and_export(tmp_path, lanker):
 def test_run_cli_errors(tmp_path):
     bad = _cli("run", LANKER, "--method", "cv", "--target", "999999", cwd=tmp_path)
     assert bad.returncode == 3 and "known ids" in bad.stderr and "Traceback" not in bad.stderr
+    assert "chosen by default" not in bad.stderr
     short = _cli("run", LANKER, "--method", "cv", "--target", "1240", cwd=tmp_path)
     assert short.returncode == 3 and "Eligible ids" in short.stderr
     builtin = _cli("run", "T4", "--method", "cv", "--target", "3", cwd=tmp_path)

@@ -273,7 +273,11 @@ def episode_inputs(
     tk = resolve_toolkit(toolkit)
     sc = scenario
     if sc is None:
-        sc = scenario_for_run(tk.make_scenario(task), run, target_id)
+        from ..scenario.commonroad import target_chosen_elsewhere
+
+        # Run i forecasts the file's i-th eligible vehicle, not its default target.
+        with target_chosen_elsewhere():
+            sc = scenario_for_run(tk.make_scenario(task), run, target_id)
     episode = episode if episode is not None else tk.make_episode(sc, run)
     world = tk.world_model(sc)
     gts = (

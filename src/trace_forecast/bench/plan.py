@@ -86,10 +86,14 @@ def resolve_tasks(tasks: tuple[str, ...], toolkit: Any = None) -> tuple[TaskRef,
     the known ids) and map each to its canonical id; aliases of one scenario collapse into one."""
     if not tasks:
         raise InputError("--tasks: no task given; name at least one (e.g. --tasks T1)")
+    from ..scenario.commonroad import target_chosen_elsewhere
+
     tk = resolve_toolkit(toolkit)
     out: dict[str, TaskRef] = {}
     for t in tasks:
-        sc = tk.make_scenario(t)
+        # A recorded file's run i forecasts its i-th eligible vehicle, not the default target.
+        with target_chosen_elsewhere():
+            sc = tk.make_scenario(t)
         key = str(sc.id)
         p = Path(str(t))
         arg = str(p.resolve()) if p.is_file() else key

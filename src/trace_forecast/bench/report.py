@@ -312,7 +312,10 @@ def _budgets(plan: Any, tasks: set[str]) -> dict[str, int]:
     from .toolkit import resolve_toolkit
 
     tk = resolve_toolkit(plan.toolkit)
-    return {t: int(tk.make_scenario(plan.arg(t)).spec.evaluation.n_hypotheses) for t in tasks}
+    from ..scenario.commonroad import target_chosen_elsewhere
+
+    with target_chosen_elsewhere():  # N does not depend on the target
+        return {t: int(tk.make_scenario(plan.arg(t)).spec.evaluation.n_hypotheses) for t in tasks}
 
 
 def _fig4_tasks(plan: Any) -> tuple[str, ...]:

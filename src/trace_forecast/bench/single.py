@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +56,10 @@ def run_episode(
 
         require_writers(rerun=rerun, mcap=mcap)
     tk = resolve_toolkit(toolkit)
-    sc = _with_target(tk.make_scenario(task), task, target, export_commonroad)
+    # With --target the default vehicle is not used: loading must not name it as the choice.
+    with _choosing_target(target is not None):
+        sc0 = tk.make_scenario(task)
+    sc = _with_target(sc0, task, target, export_commonroad)
     episode = tk.make_episode(sc, seed)
     gts = ground_truths(sc, episode, tk)
     inputs = episode_inputs(task, seed, toolkit=tk, scenario=sc, episode=episode, gts=gts)
@@ -128,6 +132,15 @@ def run_episode(
                     out=out / f"update_M{row['update']}.png",
                 )
     return summary
+
+
+def _choosing_target(elsewhere: bool) -> Any:
+    """A block in which a CommonRoad file's default target is not named (the caller picks one)."""
+    if not elsewhere:
+        return nullcontext()
+    from ..scenario.commonroad import target_chosen_elsewhere
+
+    return target_chosen_elsewhere()
 
 
 def _with_target(sc: Any, task: str, target: int | None, export: Any) -> Any:

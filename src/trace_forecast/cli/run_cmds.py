@@ -235,10 +235,12 @@ def _bench_record(
     task, method, run = parse_record_spec(record)
     from ..bench.runner import DEFAULT_TASKS
     from ..reasoning.registry import METHODS
+    from ..scenario.commonroad import target_chosen_elsewhere
     from ..scenario.registry import make_scenario
 
-    ids = {make_scenario(t).id for t in (_split(tasks) or DEFAULT_TASKS)}
-    sid = make_scenario(task).id
+    with target_chosen_elsewhere():  # only the ids are read here
+        ids = {make_scenario(t).id for t in (_split(tasks) or DEFAULT_TASKS)}
+        sid = make_scenario(task).id
     if sid not in ids or method not in (_split(methods) or METHODS) or not 0 <= run < runs:
         raise InputError(
             f"--record {record}: not one of this bench's runs (tasks {sorted(ids)}, methods "

@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -40,8 +43,30 @@ EGO_FOOTPRINT_M = (4.508, 1.610)
 # (file, target) pairs whose default choice was already named in this process: the bench and the
 # CLI load one file several times (resolving tasks, budgets, each run), and one line says it.
 _ANNOUNCED: set[tuple[str, int]] = set()
+# False inside :func:`target_chosen_elsewhere`: the caller re-targets the scenario itself (``run
+# --target``, the bench's run-i vehicle), so "chosen by default" would name a vehicle not used.
+_NAME_DEFAULT: ContextVar[bool] = ContextVar("trace_forecast_name_default_target", default=True)
 
-__all__ = ["imported_file", "is_commonroad_path", "load_commonroad", "read_commonroad"]
+
+@contextmanager
+def target_chosen_elsewhere() -> Iterator[None]:
+    """Within this block, loading a file without a target does not log the default choice: for
+    callers that go on to pick the target themselves (and say which, e.g. ``target_id`` in
+    results.csv)."""
+    token = _NAME_DEFAULT.set(False)
+    try:
+        yield
+    finally:
+        _NAME_DEFAULT.reset(token)
+
+
+__all__ = [
+    "imported_file",
+    "is_commonroad_path",
+    "load_commonroad",
+    "read_commonroad",
+    "target_chosen_elsewhere",
+]
 
 
 def is_commonroad_path(name: str | Path) -> bool:
@@ -128,7 +153,7 @@ def load_commonroad(
     if target_id is None:
         target_id, why = default_target(rec, observer_id)
         said = (str(Path(p).resolve()), int(target_id))
-        if said not in _ANNOUNCED:
+        if _NAME_DEFAULT.get() and said not in _ANNOUNCED:
             _ANNOUNCED.add(said)
             log.warning("%s: target %d chosen by default: %s", Path(p).name, target_id, why)
     tgt = rec.vehicle(target_id)
