@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from trace_forecast.bench.episode import ground_truths, run_method_episode
+from trace_forecast.bench.plan import resolve_tasks
 from trace_forecast.bench.runner import BenchConfig, run_bench
+from trace_forecast.errors import ScenarioError
 from trace_forecast.evaluate import metrics
 from trace_forecast.scenario import commonroad
 from trace_forecast.scenario.commonroad import load_commonroad
@@ -72,6 +74,20 @@ def test_bench_on_a_file_writes_target_id(tmp_path, lanker, monkeypatch, caplog)
     assert rec == {0: str(eligible_ids(lanker)[0]), 1: str(eligible_ids(lanker)[1])}
     assert {r["target_id"] for r in rows if r["task"].startswith("T4")} == {""}
     assert "chosen by default" not in caplog.text
+
+
+def test_bench_refuses_more_runs_than_a_file_has_vehicles(tmp_path):
+    """Run i forecasts the file's i-th eligible vehicle: too many runs fail before any run does."""
+    peach = str(DATA / "USA_Peach-4_8_T-1.xml")
+    n = len(eligible_ids(load_commonroad(peach)))
+    assert len(resolve_tasks((peach,), None, runs=n)) == 1  # exactly as many: fine
+    out = tmp_path / "b"
+    cfg = BenchConfig(
+        tasks=("T4", peach), methods=("cv",), runs=n + 1, out=str(out), workers=1, figures=False
+    )
+    with pytest.raises(ScenarioError, match=f"--runs.*use --runs {n} or fewer"):
+        run_bench(cfg, progress=False)
+    assert not out.exists()  # refused in the driver, before anything was written
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:

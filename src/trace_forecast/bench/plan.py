@@ -81,9 +81,13 @@ def _scenario_sha(sc: Any) -> str:
     return _sha(text)
 
 
-def resolve_tasks(tasks: tuple[str, ...], toolkit: Any = None) -> tuple[TaskRef, ...]:
+def resolve_tasks(
+    tasks: tuple[str, ...], toolkit: Any = None, runs: int | None = None
+) -> tuple[TaskRef, ...]:
     """Load every task once (a bad id or file raises its ScenarioError here, in the driver, with
-    the known ids) and map each to its canonical id; aliases of one scenario collapse into one."""
+    the known ids) and map each to its canonical id; aliases of one scenario collapse into one.
+    ``runs``: a recorded file must have that many eligible vehicles (run i forecasts the i-th), or
+    its ScenarioError is raised here, before any run starts rather than at run i."""
     if not tasks:
         raise InputError("--tasks: no task given; name at least one (e.g. --tasks T1)")
     from ..scenario.commonroad import target_chosen_elsewhere
@@ -94,6 +98,10 @@ def resolve_tasks(tasks: tuple[str, ...], toolkit: Any = None) -> tuple[TaskRef,
         # A recorded file's run i forecasts its i-th eligible vehicle, not the default target.
         with target_chosen_elsewhere():
             sc = tk.make_scenario(t)
+        if runs and getattr(sc, "recording", None) is not None:
+            from ..sim.recorded import target_for_run
+
+            target_for_run(sc, int(runs) - 1)  # the last run's vehicle must exist
         key = str(sc.id)
         p = Path(str(t))
         arg = str(p.resolve()) if p.is_file() else key
@@ -166,7 +174,7 @@ def variant(ident: dict[str, Any]) -> str:
 
 def make_plan(cfg: Any, tasks: tuple[TaskRef, ...] | None = None) -> BenchPlan:
     """The keys a bench configuration asks for (tasks resolved and validated here)."""
-    refs = tasks if tasks is not None else resolve_tasks(cfg.tasks, cfg.toolkit)
+    refs = tasks if tasks is not None else resolve_tasks(cfg.tasks, cfg.toolkit, cfg.runs)
     critic = (
         shipped_critic_sha()
         if cfg.toolkit == DEFAULT_TOOLKIT and any(needs_critic(m) for m in cfg.methods)

@@ -253,7 +253,7 @@ def run_bench(
         report: write results.csv, tables and figures at the end.
     """
     # Everything a worker could fail on by name is checked here, before any computation.
-    plan = make_plan(cfg, resolve_tasks(cfg.tasks, cfg.toolkit))
+    plan = make_plan(cfg, resolve_tasks(cfg.tasks, cfg.toolkit, cfg.runs))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     with StoreLock(out):
