@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -70,3 +71,33 @@ def test_cli_json_table_and_plot(tmp_path):
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     res = subprocess.run([*base, str(tmp_path / "x.yaml")], capture_output=True, text=True)
     assert res.returncode == 3 and "CommonRoad" in res.stderr and "Traceback" not in res.stderr
+
+
+def _only_vehicle(tmp_path: Path, keep: int) -> Path:
+    """Peachtree with one recorded vehicle left (its planning problem's ego stays)."""
+    tree = ET.parse(DATA / "USA_Peach-4_8_T-1.xml")
+    root = tree.getroot()
+    for o in root.findall("dynamicObstacle"):
+        if o.get("id") != str(keep):
+            root.remove(o)
+    out = tmp_path / f"only_{keep}.xml"
+    tree.write(out)
+    return out
+
+
+def test_nothing_judged_gives_a_null_share_in_strict_json(tmp_path):
+    # A file's only vehicle is not judged (only the ego's guessed path could observe it), so
+    # nothing counts: the share is undefined, null, and the JSON is strict (it was NaN).
+    (lone,) = (res := judge_traffic(_only_vehicle(tmp_path, 560)))["vehicles"]
+    assert lone["steps"] >= MIN_STEPS and lone["feasible"] is None
+    assert res["accepted_share"] is None
+    short = _only_vehicle(tmp_path, 507)
+    base = [sys.executable, "-c", "from trace_forecast.cli.main import main; main()", "traffic"]
+    res = subprocess.run([*base, str(short), "--json"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+
+    def no_constants(c: str):
+        raise AssertionError(f"not strict JSON: {c}")
+
+    out = json.loads(res.stdout, parse_constant=no_constants)
+    assert out["accepted_share"] is None and out["vehicles"][0]["feasible"] is None

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
@@ -29,7 +28,9 @@ def traffic(
     if plot is not None:
         draw_worst(file, res, plot)
     if as_json:
-        typer.echo(json.dumps(res))
+        from ..bench.single import dumps_json
+
+        typer.echo(dumps_json(res))  # strict JSON: no NaN
         return
     from rich.console import Console
     from rich.table import Table
@@ -47,6 +48,10 @@ def traffic(
         )  # fmt: skip
     con = Console()
     con.print(t)
-    con.print(f"accepted (vehicles with >= {MIN_STEPS} states): {res['accepted_share']:.1%}")
+    share = res["accepted_share"]
+    con.print(
+        f"accepted (vehicles with >= {MIN_STEPS} states): "
+        + (f"{share:.1%}" if share is not None else f"- (no vehicle has {MIN_STEPS} states)")
+    )
     if plot is not None:
         con.print(f"worst cases drawn: {plot}")

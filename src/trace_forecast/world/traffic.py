@@ -55,7 +55,9 @@ def judge_traffic(path: str | Path, raw: bool = False) -> dict[str, Any]:
         ``{"file", "dt_s", "vehicles": [{"id", "type", "steps", "feasible", "reasons",
         "first_violation_step"}], "accepted_share"}`` (DESIGN.md). ``steps`` is the number of
         recorded states; ``first_violation_step`` counts from the vehicle's first state (-1 when
-        feasible); ``accepted_share`` is over the vehicles with at least :data:`MIN_STEPS` states.
+        feasible); ``accepted_share`` is over the vehicles with at least :data:`MIN_STEPS` states,
+        None where there is none. ``feasible`` is None for a vehicle not judged: fewer than two
+        states, or a file's only vehicle (no recorded vehicle to observe it).
     """
     from ..scenario.commonroad import imported_file, load_commonroad
 
@@ -65,10 +67,13 @@ def judge_traffic(path: str | Path, raw: bool = False) -> dict[str, Any]:
     rows = []
     quiet = logging.getLogger("trace_forecast.scenario.commonroad")
     for v in rec.vehicles:
-        if v.n_steps < 2 or len(rec.vehicles) < 2:
+        # The observer is another recorded vehicle, never the planning problem's ego (its path is
+        # a guess, and judging a driver against it would judge the guess): a file's only
+        # vehicle is not judged.
+        other = next((u.id for u in rec.vehicles if u.id != v.id), None)
+        if v.n_steps < 2 or other is None:
             rows.append(_row(v, None, [], -1))
             continue
-        other = next(u.id for u in rec.vehicles if u.id != v.id)
         was = quiet.level
         quiet.setLevel(logging.ERROR)
         try:
@@ -87,7 +92,7 @@ def judge_traffic(path: str | Path, raw: bool = False) -> dict[str, Any]:
             )
         )
     counted = [r for r in rows if r["steps"] >= MIN_STEPS and r["feasible"] is not None]
-    share = float(np.mean([r["feasible"] for r in counted])) if counted else float("nan")
+    share = float(np.mean([r["feasible"] for r in counted])) if counted else None
     return {"file": Path(p).name, "dt_s": rec.dt_s, "vehicles": rows, "accepted_share": share}
 
 
