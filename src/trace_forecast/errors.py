@@ -136,3 +136,36 @@ def require(module: str, extra: str, purpose: str = ""):
         return importlib.import_module(module)
     except ImportError as e:
         raise MissingExtra(module.split(".")[0], extra, purpose) from e
+
+
+def check_writable(path, option: str, kind: str = "file") -> None:
+    """Raise :class:`InputError` naming ``option`` now if ``path`` cannot be written as a ``kind``
+    (``"file"`` or ``"folder"``), so a command fails before it computes anything rather than with
+    a traceback at the end. Nothing is created: the nearest existing ancestor must be a writable
+    folder, and an existing ``path`` must be of the right kind."""
+    import os
+    from pathlib import Path
+
+    if path is None:
+        return
+    p = Path(path)
+    if p.exists():
+        if kind == "folder" and not p.is_dir():
+            raise InputError(
+                f"{option} {p}: is a file, and a folder is needed here; pass another path or "
+                "remove the file"
+            )
+        if kind == "file" and p.is_dir():
+            raise InputError(f"{option} {p}: is a folder; pass a file path in it (e.g. {p}/NAME)")
+        if not os.access(p, os.W_OK):
+            raise InputError(f"{option} {p}: is not writable; pass a path you can write to")
+        return
+    anc = p.parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise InputError(
+            f"{option} {p}: {anc} is a file, so nothing can be written below it; pass another path"
+        )
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise InputError(f"{option} {p}: {anc} is not writable; pass a path you can write to")

@@ -76,8 +76,11 @@ class RunContext:
     ) -> RunContext:
         """Validate the CLI's options (InputError naming the option, exit 3) and create the
         transcript's folder and the cache folder, so a worker never races to make them."""
+        from ..errors import check_writable
         from ..propose.retry import check_retries, check_timeout_s
 
+        check_writable(transcript, "--transcript", "file")
+        check_writable(vlm_cache, "--vlm-cache", "folder")
         t = c = None
         if transcript is not None:
             p = Path(transcript)

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError
+from ..errors import InputError, check_writable
 from ..reasoning.registry import METHODS, check_method
 from .context import RunContext
 from .plan import BenchPlan, RunKey, check_proposer, make_plan, proposer_key, resolve_tasks
@@ -253,6 +253,7 @@ def run_bench(
         report: write results.csv, tables and figures at the end.
     """
     # Everything a worker could fail on by name is checked here, before any computation.
+    check_writable(cfg.out, "--out", "folder")
     plan = make_plan(cfg, resolve_tasks(cfg.tasks, cfg.toolkit, cfg.runs))
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)

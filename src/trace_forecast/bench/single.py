@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GeneratorFailed, InputError
+from ..errors import GeneratorFailed, InputError, check_writable
 from ..sim.episode import UpdateIndex
 from .context import RunContext
 from .episode import episode_inputs, ground_truths, run_method
@@ -51,6 +51,15 @@ def run_episode(
     ``context``: the invocation's :class:`~.context.RunContext` (VLM transcript, cache, limits).
     """
     check_run_options(method, vlm, seed)
+    # Every path written at the end is checked now: a run (tokens spent) must not end in a
+    # traceback because --out names a file.
+    check_writable(out, "--out", "folder")
+    for flag, path in (
+        ("--export-commonroad", export_commonroad),
+        ("--rerun", rerun),
+        ("--mcap", mcap),
+    ):
+        check_writable(path, flag, "file")
     if rerun or mcap:
         from ..viz.recording import require_writers
 

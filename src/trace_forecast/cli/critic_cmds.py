@@ -64,6 +64,9 @@ def train(
     With --json, stdout holds only the JSON summary; progress goes to stderr (a bar on a
     terminal, a plain line every ~5 % of the steps in a pipe or log file)."""
     _at_least(("--steps", steps, 1), ("--seed", seed, 0), ("--variants", variants, 1))
+    from ..errors import check_writable
+
+    check_writable(out, "--out", "folder")  # before the data build, not after it
     import contextlib
     import sys
 

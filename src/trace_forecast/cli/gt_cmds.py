@@ -104,6 +104,9 @@ def groundtruth(
     ),
 ) -> None:
     """Enumerate the ground-truth set Γ* for one update of a seeded episode (cached on disk)."""
+    from ..errors import check_writable
+
+    check_writable(out, "--out", "file")
     res = run_groundtruth(
         task, update=update, seed=seed, out=out, use_cache=not no_cache, show_progress=not as_json
     )

@@ -219,6 +219,10 @@ def propose(
     check_proposer(vlm, "--vlm")  # a typo fails here, naming the registered proposers
     context = run_context(transcript, vlm_cache, timeout_s, retries)  # checked (exit 3) first
     out = out or Path(f"propose-{Path(task).stem}.json")
+    from ..errors import check_writable
+
+    check_writable(out, "--out", "file")
+    check_writable(out.with_suffix(".png"), "--out (its picture)", "file")
     res = run_propose(
         task,
         vlm=vlm,

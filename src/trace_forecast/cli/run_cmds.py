@@ -232,6 +232,10 @@ def _bench_record(
     if not (rerun or mcap):
         raise InputError(f"--record {record}: give --rerun FILE.rrd and/or --mcap FILE.mcap")
     require_writers(rerun=rerun, mcap=mcap)
+    from ..errors import check_writable
+
+    check_writable(rerun, "--rerun", "file")
+    check_writable(mcap, "--mcap", "file")
     task, method, run = parse_record_spec(record)
     from ..bench.runner import DEFAULT_TASKS
     from ..reasoning.registry import METHODS

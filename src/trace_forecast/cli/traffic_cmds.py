@@ -19,8 +19,10 @@ def traffic(
     ),
 ) -> None:
     """Judge every recorded vehicle's trajectory with the world model (docs/real-traffic.md)."""
-    from ..errors import InputError
+    from ..errors import InputError, check_writable
     from ..world.traffic import MIN_STEPS, draw_worst, judge_traffic
+
+    check_writable(plot, "--plot", "file")
 
     if not str(file).lower().endswith(".xml"):
         raise InputError(f"{file}: traffic reads a CommonRoad .xml file; pass one")

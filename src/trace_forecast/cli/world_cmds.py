@@ -150,10 +150,12 @@ def render(
     ),
 ) -> None:
     """Render the map, agents, observations, the true future and (if available) Γ* to a PNG."""
+    from ..errors import check_writable
     from ..scenario.registry import make_scenario
     from ..sim.episode import make_episode
     from ..viz.render import render_scene
 
+    check_writable(output, "--output", "file")
     sc = make_scenario(task, target_id=target)
     ep = make_episode(sc, seed)
     ui = ep.n_updates - 1 if update < 0 else update
