@@ -41,9 +41,9 @@ def main() -> None:
         print_error("interrupted; partial results are kept on disk")
         raise SystemExit(130) from None
     except OSError as e:
-        # A path the options name that the file system refuses (a file where a folder must be,
-        # no permission, a full disk) is the user's to fix: one line, exit 3. The commands check
-        # their output paths first (errors.check_writable); this catches what no check foresaw.
+        # A path the file system refuses (a file where a folder must be, no permission) is the
+        # user's to fix: one line, exit 3. The commands check their output paths first
+        # (errors.check_writable); this catches what no check foresaw.
         if getattr(e, "filename", None) is None:
             raise
         print_error(f"{e.filename}: {e.strerror or e}; check the path, or pass another one")
