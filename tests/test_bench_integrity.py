@@ -17,7 +17,15 @@ import trace_forecast.errors as errors
 from test_reasoning_fakes import FAKE_TOOLKIT
 from trace_forecast.bench.plan import identity, make_plan, resolve_tasks, variant
 from trace_forecast.bench.report import provenance
-from trace_forecast.bench.runner import BenchConfig, _executor, group_job, pending, run_bench
+from trace_forecast.bench.runner import (
+    MAX_RUNS,
+    MAX_WORKERS,
+    BenchConfig,
+    _executor,
+    group_job,
+    pending,
+    run_bench,
+)
 from trace_forecast.bench.single import dumps_json, json_safe, run_episode
 from trace_forecast.bench.store import LEGACY_VARIANT, ResultStore
 from trace_forecast.errors import InputError, ScenarioError, TraceError
@@ -85,7 +93,7 @@ def test_scenario_error_keeps_path_field_reason():
 def test_an_error_raised_in_a_pool_worker_arrives_as_itself(tmp_path):
     """A worker's ScenarioError reaches the driver as a ScenarioError, not BrokenProcessPool."""
     c = cfg(tmp_path, workers=2)
-    ex = _executor(c)
+    ex = _executor(c, 2)
     try:
         jobs = {
             ("T9", 0): ("T9", "T9", 0, [("cv", "none", "v", {})], {"toolkit": FAKE_TOOLKIT}, None)
@@ -95,6 +103,15 @@ def test_an_error_raised_in_a_pool_worker_arrives_as_itself(tmp_path):
         assert info.value.field == "id"
     finally:
         ex.shutdown(cancel=True)
+
+
+def test_a_pool_never_starts_more_workers_than_there_are_jobs(tmp_path):
+    ex = _executor(cfg(tmp_path, workers=MAX_WORKERS), 3)
+    try:
+        assert ex._max_workers == 3
+    finally:
+        ex.shutdown(cancel=True)
+    assert cfg(tmp_path, runs=MAX_RUNS, workers=MAX_WORKERS).runs == MAX_RUNS  # the limits hold
 
 
 # --- items 3 and 7: bad names fail in the driver, before any work ----------------------------------
@@ -135,6 +152,9 @@ def test_unknown_task_fails_before_any_worker_or_file(tmp_path, monkeypatch):
         (dict(runs=0), "--runs must be a whole number of at least 1, got 0"),
         (dict(workers=0), "--workers must be"),
         (dict(runs=True), "--runs must be"),
+        # A typo's size: the plan holds every key, and a fork pool starts every worker at once.
+        (dict(runs=MAX_RUNS + 1), f"--runs {MAX_RUNS + 1} is above the limit of {MAX_RUNS}"),
+        (dict(workers=MAX_WORKERS + 1), f"--workers {MAX_WORKERS + 1} is above the limit"),
     ],
 )
 def test_bad_bench_options_are_input_errors_naming_the_option(tmp_path, kw, match):

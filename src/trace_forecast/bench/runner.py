@@ -30,6 +30,10 @@ from .store import ResultStore
 from .toolkit import DEFAULT_TOOLKIT, resolve_toolkit
 
 DEFAULT_TASKS: tuple[str, ...] = ("T1", "T2", "T3", "T4", "T5")
+# Sanity bounds on the sizes a typo can blow up: the plan holds one key per (task, method, run),
+# and a fork pool starts all its workers at once.
+MAX_RUNS = 10_000
+MAX_WORKERS = 256
 
 
 @dataclass(frozen=True)
@@ -71,10 +75,19 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if self.executor not in ("local", "ray"):
             raise InputError(f"--executor must be 'local' or 'ray', got {self.executor!r}")
-        for name in ("runs", "workers"):
+        for name, most in (("runs", MAX_RUNS), ("workers", MAX_WORKERS)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise InputError(f"--{name} must be a whole number of at least 1, got {v!r}")
+            if v > most:
+                raise InputError(
+                    f"--{name} {v} is above the limit of {most}; "
+                    + (
+                        "a bench that size would take days; run fewer seeds"
+                        if name == "runs"
+                        else "more processes than that only contend for the cores and memory"
+                    )
+                )
         if self.updates is not None and self.updates < 1:
             raise InputError(f"updates must be at least 1 (or None for all), got {self.updates}")
         if not self.methods:
@@ -211,7 +224,7 @@ class _Ray:
             self.ray.shutdown()
 
 
-def _executor(cfg: BenchConfig) -> Any:
+def _executor(cfg: BenchConfig, n_jobs: int) -> Any:
     if cfg.executor == "ray":
         return _Ray(cfg)
     if cfg.workers == 1:
@@ -219,8 +232,9 @@ def _executor(cfg: BenchConfig) -> Any:
     import multiprocessing as mp
 
     ctx = mp.get_context("fork" if os.name == "posix" else "spawn")
+    # A fork pool starts every worker up front: never more of them than there are jobs.
     return _Pool(
-        max_workers=cfg.workers,
+        max_workers=max(1, min(cfg.workers, n_jobs)),
         mp_context=ctx,
         initializer=watch_parent,
         initargs=(os.getpid(),),
@@ -291,10 +305,10 @@ def _run_pending(
     }
     # Remote Ray workers cannot see this disk; local ones (pool, inline, local Ray) can.
     store_path = None if (cfg.executor == "ray" and cfg.address) else str(store.path)
-    ex = _executor(cfg) if todo else _Inline()
+    jobs = {(t, r): (plan.arg(t), t, r, ms, cfgd, store_path) for (t, r), ms in by_group.items()}
+    ex = _executor(cfg, len(jobs)) if todo else _Inline()
     stored = 0
     bar = _Progress(len(todo), progress)
-    jobs = {(t, r): (plan.arg(t), t, r, ms, cfgd, store_path) for (t, r), ms in by_group.items()}
     try:
         for (t, r), result in ex.results(group_job, jobs):
             specs = {m: (p, v, i) for m, p, v, i in by_group[(t, r)]}
