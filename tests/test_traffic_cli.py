@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from trace_forecast.world.traffic import MIN_STEPS, judge_traffic
+from trace_forecast.world.traffic import MIN_STEPS, draw_worst, judge_traffic
 
 DATA = Path(__file__).parent / "data" / "commonroad"
 FILES = sorted(DATA.glob("*.xml"))
@@ -101,3 +102,17 @@ def test_nothing_judged_gives_a_null_share_in_strict_json(tmp_path):
 
     out = json.loads(res.stdout, parse_constant=no_constants)
     assert out["accepted_share"] is None and out["vehicles"][0]["feasible"] is None
+
+
+def test_a_plot_with_nothing_rejected_names_no_default_target(tmp_path, monkeypatch, caplog):
+    """With no rejection the plot draws the map alone: it picks no target, so says none."""
+    from trace_forecast.scenario import commonroad
+
+    path = DATA / "USA_Peach-4_8_T-1.xml"
+    res = judge_traffic(path)
+    assert not [r for r in res["vehicles"] if r["feasible"] is False]
+    monkeypatch.setattr(commonroad, "_ANNOUNCED", set())
+    caplog.set_level(logging.WARNING, logger="trace_forecast.scenario.commonroad")
+    png = draw_worst(path, res, tmp_path / "map.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert "chosen by default" not in caplog.text

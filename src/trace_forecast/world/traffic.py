@@ -12,7 +12,6 @@ feasible when a trajectory within those tolerances of it passes every check.
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 from typing import Any
 
@@ -65,7 +64,6 @@ def judge_traffic(path: str | Path, raw: bool = False) -> dict[str, Any]:
     _, rec, _, _ = imported_file(p)
     cfg = recorded_world_config(rec.dt_s)
     rows = []
-    quiet = logging.getLogger("trace_forecast.scenario.commonroad")
     for v in rec.vehicles:
         # The observer is another recorded vehicle, never the planning problem's ego (its path is
         # a guess, and judging a driver against it would judge the guess): a file's only
@@ -74,12 +72,7 @@ def judge_traffic(path: str | Path, raw: bool = False) -> dict[str, Any]:
         if v.n_steps < 2 or other is None:
             rows.append(_row(v, None, [], -1))
             continue
-        was = quiet.level
-        quiet.setLevel(logging.ERROR)
-        try:
-            sc = load_commonroad(p, target_id=v.id, observer_id=other)
-        finally:
-            quiet.setLevel(was)
+        sc = load_commonroad(p, target_id=v.id, observer_id=other)  # a target: nothing to announce
         verdict = WorldModel(sc, cfg).check(
             (v.raw if raw else v.states)[None], t0_s=v.t0_step * rec.dt_s
         )
@@ -120,7 +113,7 @@ def draw_worst(
 
     ``at``: instead, draw these vehicles (id → step counted from the vehicle's first state),
     whatever their verdict (e.g. an accepted turn through a junction)."""
-    from ..scenario.commonroad import imported_file, load_commonroad
+    from ..scenario.commonroad import imported_file, load_commonroad, target_chosen_elsewhere
     from ..viz.layers import STYLE, draw_footprint, draw_map
     from ..viz.render import _mpl
 
@@ -139,13 +132,8 @@ def draw_worst(
     Canvas(fig)
     for i in range(k):
         ax = fig.add_subplot(1, k, i + 1)
-        quiet = logging.getLogger("trace_forecast.scenario.commonroad")
-        was = quiet.level
-        quiet.setLevel(logging.ERROR)
-        try:
+        with target_chosen_elsewhere():  # only the map is drawn when nothing was rejected
             sc = load_commonroad(p, target_id=bad[i]["id"] if bad else None)
-        finally:
-            quiet.setLevel(was)
         ax.set_facecolor(STYLE["road"]["land"])
         draw_map(ax, patches, sc, STYLE["road"])
         for lane in sc.lanes:
